@@ -1,0 +1,1 @@
+"""cellctl calibration: geometry, image-to-robot mappings, hand-eye, calibration files."""

@@ -1,0 +1,1 @@
+"""cellctl controller: device layer, cell state machine and command line."""

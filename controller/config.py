@@ -1,0 +1,276 @@
+"""Cell configuration: a TOML file validated on load.
+
+The embedded default (``controller/default_config.toml``) is the simulated
+cell.  :func:`load_config` merges a user file over nothing (a user file must
+be complete where it sets a section; missing keys take the schema default),
+checks every key against :data:`SCHEMA`, and raises
+:class:`~controller.errors.ConfigError` naming the file, the dotted key and
+what is wrong.  The result is a plain nested ``dict`` (``cfg["robot"]["url"]``).
+
+Schema entries are :class:`Field` objects; a section whose schema is a
+:class:`Table` holds any number of named sub-tables of one shape
+(``[cameras.dp1]``, ``[cameras.dp2]``).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Callable
+
+from controller.devices.registry import check_url
+from controller.errors import ConfigError
+
+_MISSING = object()
+
+
+@dataclass(frozen=True)
+class Field:
+    """One config key.
+
+    kind: "str", "int", "float", "bool", "floats" (list of numbers),
+    "strs", "url:<device kind>", "any".
+    """
+
+    kind: str
+    default: Any = _MISSING
+    min: float | None = None
+    max: float | None = None
+    length: int | None = None
+    choices: tuple | None = None
+    secret: bool = False
+    doc: str = ""
+    check: Callable[[Any], str | None] | None = None
+
+
+@dataclass(frozen=True)
+class Table:
+    """A section holding named sub-tables, all of the shape ``fields``."""
+
+    fields: dict
+    doc: str = ""
+    required: tuple = ()
+
+
+SCHEMA: dict[str, Any] = {
+    "cell": {
+        "name": Field("str", "sim-cell"),
+        "data_dir": Field("str", "var", doc="calibration, log and images live here "
+                                            "(relative to the config file)"),
+        "calibration": Field("str", "calibration.json", doc="relative to data_dir"),
+        "log_db": Field("str", "cycles.sqlite", doc="relative to data_dir"),
+        "image_budget_mb": Field("float", 500.0, min=0),
+        "cycle_timeout_s": Field("float", 30.0, min=1, max=3600),
+        "log_level": Field("str", "INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR")),
+    },
+    "plc": {
+        "url": Field("url:plc", "sim://plc"),
+        "unit_id": Field("int", 1, min=0, max=255),
+        "poll_ms": Field("int", 20, min=5, max=1000),
+        "heartbeat_timeout_s": Field("float", 2.0, min=0.1, max=60),
+        "ready_timeout_s": Field("float", 1.0, min=0.05, max=60),
+        "ack_timeout_s": Field("float", 10.0, min=0.1, max=3600),
+        "password": Field("str", "", secret=True, doc="for gateways that need one"),
+    },
+    "robot": {
+        "url": Field("url:robot", "sim://ur"),
+        "workspace_min_mm": Field("floats", [-1500.0, -1500.0, -100.0], length=3),
+        "workspace_max_mm": Field("floats", [1500.0, 1500.0, 1500.0], length=3),
+        "speed_mm_s": Field("float", 250.0, min=1, max=3000),
+        "accel_mm_s2": Field("float", 1200.0, min=1, max=20000),
+        "vacuum_do": Field("int", 0, min=0, max=17),
+        "max_correction_mm": Field("float", 10.0, min=0),
+        "max_correction_deg": Field("float", 5.0, min=0),
+    },
+    "cameras": Table({
+        "url": Field("url:camera"),
+        "timeout_s": Field("float", 2.0, min=0.01, max=60),
+        "retries": Field("int", 2, min=0, max=20),
+        "role": Field("str", "dp", choices=("dp", "drip")),
+    }),
+    "light": {
+        "url": Field("url:light", "sim://light"),
+        "channel": Field("int", 1, min=1, max=16),
+        "level": Field("int", 128, min=0, max=255),
+    },
+}
+
+DEFAULT_CONFIG_NAME = "default_config.toml"
+
+
+def default_config_text() -> str:
+    """The embedded default configuration (the simulated cell), as TOML text."""
+    return resources.files("controller").joinpath(DEFAULT_CONFIG_NAME).read_text("utf-8")
+
+
+def load_config(path: str | Path | None = None) -> dict:
+    """Load and validate a config file, or the embedded default if ``path`` is None."""
+    if path is None:
+        text, label, base = default_config_text(), "<embedded default>", Path.cwd()
+    else:
+        p = Path(path)
+        try:
+            text = p.read_text("utf-8")
+        except FileNotFoundError:
+            raise ConfigError("config file not found", path=str(p)) from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"cannot read config file: {exc}", path=str(p)) from None
+        label, base = str(p), p.resolve().parent
+    return parse_config(text, label=label, base_dir=base)
+
+
+def parse_config(text: str, *, label: str = "<config>", base_dir: Path | None = None) -> dict:
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML: {exc}", path=label) from None
+    cfg = _validate(raw, SCHEMA, label, "")
+    cfg["_source"] = label
+    cfg["_base_dir"] = str(base_dir or Path.cwd())
+    return cfg
+
+
+def _validate(raw: Any, schema: Any, label: str, prefix: str) -> Any:
+    if isinstance(schema, Field):
+        return _check_field(raw, schema, label, prefix)
+    if isinstance(schema, Table):
+        if not isinstance(raw, dict):
+            raise ConfigError("must be a table of named entries", path=label, key=prefix)
+        out = {}
+        for name, sub in raw.items():
+            out[name] = _validate(sub, schema.fields, label, f"{prefix}.{name}")
+        for name in schema.required:
+            if name not in out:
+                raise ConfigError(f"entry {name!r} is required", path=label, key=prefix)
+        return out
+    # a plain section: dict of key -> schema
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError("must be a table", path=label, key=prefix or None)
+    unknown = sorted(set(raw) - set(schema))
+    if unknown:
+        raise ConfigError(f"unknown key {unknown[0]!r} (known: {', '.join(sorted(schema))})",
+                          path=label, key=f"{prefix}.{unknown[0]}".lstrip("."))
+    out = {}
+    for key, sub in schema.items():
+        dotted = f"{prefix}.{key}".lstrip(".")
+        if key in raw:
+            out[key] = _validate(raw[key], sub, label, dotted)
+        elif isinstance(sub, Field):
+            if sub.default is _MISSING:
+                raise ConfigError("required key is missing", path=label, key=dotted)
+            out[key] = copy.deepcopy(sub.default)
+        elif isinstance(sub, Table):
+            out[key] = {}
+        else:
+            out[key] = _validate({}, sub, label, dotted)
+    return out
+
+
+def _check_field(v: Any, f: Field, label: str, key: str) -> Any:
+    def bad(msg: str):
+        raise ConfigError(msg, path=label, key=key)
+
+    kind = f.kind
+    if kind == "any":
+        return v
+    if kind == "str" or kind.startswith("url:"):
+        if not isinstance(v, str):
+            bad(f"must be a string, got {type(v).__name__}")
+        if kind.startswith("url:"):
+            check_url(kind[4:], v, key=f"{label}:{key}")
+    elif kind == "int":
+        if isinstance(v, bool) or not isinstance(v, int):
+            bad(f"must be an integer, got {v!r}")
+    elif kind == "float":
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            bad(f"must be a finite number, got {v!r}")
+        v = float(v)
+    elif kind == "bool":
+        if not isinstance(v, bool):
+            bad(f"must be true or false, got {v!r}")
+    elif kind in ("floats", "strs"):
+        if not isinstance(v, list):
+            bad(f"must be a list, got {type(v).__name__}")
+        if kind == "floats":
+            if not all(isinstance(a, (int, float)) and not isinstance(a, bool)
+                       and math.isfinite(a) for a in v):
+                bad(f"must be a list of finite numbers, got {v!r}")
+            v = [float(a) for a in v]
+        elif not all(isinstance(a, str) for a in v):
+            bad(f"must be a list of strings, got {v!r}")
+        if f.length is not None and len(v) != f.length:
+            bad(f"must have {f.length} entries, got {len(v)}")
+    else:  # pragma: no cover - schema bug
+        raise AssertionError(kind)
+    if f.choices is not None and v not in f.choices:
+        bad(f"must be one of {', '.join(map(str, f.choices))}, got {v!r}")
+    if kind in ("int", "float"):
+        if f.min is not None and v < f.min:
+            bad(f"must be >= {f.min}, got {v}")
+        if f.max is not None and v > f.max:
+            bad(f"must be <= {f.max}, got {v}")
+    if f.check is not None:
+        msg = f.check(v)
+        if msg:
+            bad(msg)
+    return v
+
+
+def redacted(cfg: dict, schema: Any = None) -> dict:
+    """A copy of ``cfg`` with every secret field replaced by ``"***"``."""
+    schema = SCHEMA if schema is None else schema
+    out = {}
+    for k, v in cfg.items():
+        sub = schema.get(k) if isinstance(schema, dict) else None
+        if isinstance(sub, Field):
+            out[k] = "***" if (sub.secret and v) else v
+        elif isinstance(sub, Table) and isinstance(v, dict):
+            out[k] = {n: redacted(t, sub.fields) for n, t in v.items()}
+        elif isinstance(sub, dict) and isinstance(v, dict):
+            out[k] = redacted(v, sub)
+        else:
+            out[k] = v
+    return out
+
+
+def resolve_path(cfg: dict, relative: str) -> Path:
+    """A path from the config, relative to ``cell.data_dir`` (itself relative
+    to the config file's folder)."""
+    base = Path(cfg.get("_base_dir", "."))
+    data_dir = Path(cfg["cell"]["data_dir"])
+    if not data_dir.is_absolute():
+        data_dir = base / data_dir
+    p = Path(relative)
+    return p if p.is_absolute() else data_dir / p
+
+
+def override_devices(cfg: dict, *, plc: str | None = None, robot: str | None = None,
+                     cameras: list[str] | None = None, light: str | None = None) -> dict:
+    """Apply ``--plc/--robot/--camera NAME=URL/--light`` overrides, validated."""
+    cfg = copy.deepcopy(cfg)
+    if plc:
+        check_url("plc", plc, key="--plc")
+        cfg["plc"]["url"] = plc
+    if robot:
+        check_url("robot", robot, key="--robot")
+        cfg["robot"]["url"] = robot
+    if light:
+        check_url("light", light, key="--light")
+        cfg["light"]["url"] = light
+    for spec in cameras or []:
+        name, sep, url = spec.partition("=")
+        if not sep or not name:
+            raise ConfigError(f"--camera wants NAME=URL, got {spec!r}", key="--camera")
+        check_url("camera", url, key=f"--camera {name}")
+        if name not in cfg["cameras"]:
+            cfg["cameras"][name] = _validate({"url": url}, SCHEMA["cameras"].fields, "--camera",
+                                             f"cameras.{name}")
+        else:
+            cfg["cameras"][name]["url"] = url
+    return cfg

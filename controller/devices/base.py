@@ -1,0 +1,131 @@
+"""The device Protocols: Robot, PlcLink, Camera, Light.
+
+Each device kind has one small typed Protocol.  Real and simulated backends
+implement the same Protocol and are chosen by a URL-like string through
+:mod:`controller.devices.registry`; the cell logic never asks which one it has.
+
+Every device has an explicit lifecycle: ``open()`` (connect/configure),
+``close()`` (release; idempotent).  Errors come from :mod:`controller.errors`.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from calib.geometry import Pose
+
+
+# -- Robot ------------------------------------------------------------------------
+class RobotState(enum.Enum):
+    DISCONNECTED = "disconnected"
+    IDLE = "idle"                    # connected, program ready, not moving
+    MOVING = "moving"
+    PROTECTIVE_STOP = "protective_stop"
+    EMERGENCY_STOP = "emergency_stop"
+    NOT_READY = "not_ready"          # connected but powered off / program not running
+
+
+@dataclass(frozen=True)
+class RobotStatus:
+    state: RobotState
+    tcp_pose: Pose | None
+    joints_rad: tuple[float, ...] | None
+    robot_mode: int | None = None
+    safety_mode: int | None = None
+    digital_out: tuple[bool, ...] = ()
+
+
+@runtime_checkable
+class Robot(Protocol):
+    """A 6-axis robot arm with a vacuum gripper on a digital output.
+
+    Poses are TCP poses in the base frame (mm, rotation vector in rad).
+    Linear speeds in mm/s and accelerations in mm/s^2; joint speeds in rad/s.
+    Motion methods raise :class:`~controller.errors.RobotStopped` when the
+    robot is (or goes) into protective/emergency stop,
+    :class:`~controller.errors.RobotConnectionError` when the link is lost and
+    :class:`~controller.errors.MotionLimitError` (before sending anything) for a
+    target outside the configured workspace.
+    """
+
+    name: str
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def status(self) -> RobotStatus: ...
+    def tcp_pose(self) -> Pose: ...
+    def move_l(self, target: Pose, speed_mm_s: float = 100.0, accel_mm_s2: float = 500.0,
+               asynchronous: bool = False) -> None: ...
+    def move_j(self, joints_rad, speed_rad_s: float = 0.5, accel_rad_s2: float = 1.0,
+               asynchronous: bool = False) -> None: ...
+    def is_moving(self) -> bool: ...
+    def wait_motion(self, timeout_s: float) -> None: ...
+    def stop(self) -> None: ...
+    def set_digital_out(self, pin: int, value: bool) -> None: ...
+    def get_digital_out(self, pin: int) -> bool: ...
+    def unlock_protective_stop(self) -> None: ...
+
+
+# -- PLC link -----------------------------------------------------------------------
+@runtime_checkable
+class PlcLink(Protocol):
+    """The register block of PLC_INTERFACE.md, seen from the cell.
+
+    Works in both roles (client of the PLC's server, or server for a PLC
+    client); the cell code does not know which.  Addresses are 0-based
+    holding registers.  ``read_plc_block`` returns HR 0-7 as written by the
+    PLC; ``write_cell`` writes cell-owned registers (HR 16-35).
+    Raises :class:`~controller.errors.PlcConnectionError` while the link is
+    down (the backend reconnects with backoff on its own).
+    """
+
+    name: str
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def read_plc_block(self) -> list[int]: ...
+    def read_cell_block(self) -> list[int]: ...
+    def write_cell(self, address: int, values: list[int]) -> None: ...
+
+
+# -- Camera -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Frame:
+    """One image from a camera.
+
+    image : ndarray (H, W) uint8 gray, or (H, W, 3) uint8 BGR.
+    timestamp_s : time.time() when the exposure was taken.
+    camera : the camera's name in the config.
+    meta : backend-specific extras (file path, sim truth reference...).
+    """
+
+    image: np.ndarray
+    timestamp_s: float
+    camera: str
+    meta: dict = field(default_factory=dict)
+
+
+@runtime_checkable
+class Camera(Protocol):
+    name: str
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def grab(self, timeout_s: float = 2.0) -> Frame: ...
+
+
+# -- Light ------------------------------------------------------------------------------
+@runtime_checkable
+class Light(Protocol):
+    """A backlight / ring-light controller: level 0-255 per channel (1-based)."""
+
+    name: str
+
+    def open(self) -> None: ...
+    def close(self) -> None: ...
+    def set_level(self, channel: int, level: int) -> None: ...
+    def get_level(self, channel: int) -> int: ...
