@@ -56,6 +56,12 @@ class Table:
     required: tuple = ()
 
 
+def _empty_or_pose(v) -> str | None:
+    if len(v) not in (0, 6):
+        return f"must be [] or a pose of 6 numbers, got {len(v)}"
+    return None
+
+
 SCHEMA: dict[str, Any] = {
     "cell": {
         "name": Field("str", "sim-cell"),
@@ -96,6 +102,87 @@ SCHEMA: dict[str, Any] = {
         "url": Field("url:light", "sim://light"),
         "channel": Field("int", 1, min=1, max=16),
         "level": Field("int", 128, min=0, max=255),
+    },
+    # -- recipes (owned by the cell controller; documented in docs/CONTROLLER.md) --
+    "dp": {
+        "product_default": Field("str", "1", doc="product used when the PLC sends PRODUCT 0"),
+        "home_pose": Field("floats", [400.0, -450.0, 400.0, 180.0, 0.0, 0.0], length=6,
+                           doc="park pose out of the cameras' view (target is located here)"),
+        "feed_pose": Field("floats", [0.0, -850.0, 102.0, 180.0, 0.0, 0.0], length=6,
+                           doc="TCP at grip height over the plate at the feed"),
+        "approach_mm": Field("float", 100.0, min=0, max=1000,
+                             doc="vertical approach/retract distance at feed and station"),
+        "inspection_pose": Field("floats", [800.0, 0.0, 67.0, 180.0, 0.0, 0.0], length=6,
+                                 doc="plate held above the BLM under the cameras"),
+        "place_drop_mm": Field("float", 15.0, min=0, max=500,
+                               doc="vertical descent from the aligned pose to place"),
+        "tolerance_mm": Field("float", 0.05, min=0.001, max=10,
+                              doc="largest plate-to-target corner distance accepted"),
+        "tolerance_deg": Field("float", 0.005, min=0.0001, max=5,
+                               doc="plate-to-target angle accepted"),
+        "max_iterations": Field("int", 5, min=1, max=50, doc="alignment moves at most"),
+        "divergence_factor": Field("float", 1.5, min=1.0, max=100,
+                                   doc="a residual this many times the previous one "
+                                       "(and above tolerance) is divergence, NG 102"),
+        "max_fit_error_mm": Field("float", 2.0, min=0.01, max=100,
+                                  doc="two corners whose distance disagrees with the "
+                                      "product's geometry by more: part/target not found"),
+        "speed_mm_s": Field("float", 250.0, min=1, max=3000, doc="transfer moves"),
+        "approach_speed_mm_s": Field("float", 50.0, min=1, max=3000,
+                                     doc="approach, descent, lift and alignment moves"),
+        "accel_mm_s2": Field("float", 1200.0, min=1, max=20000),
+        "vacuum_settle_s": Field("float", 0.2, min=0, max=10,
+                                 doc="dwell after switching vacuum on/off"),
+        "settle_s": Field("float", 0.0, min=0, max=10,
+                          doc="dwell after an alignment move before grabbing"),
+        "products": Table({
+            "name": Field("str", doc='e.g. "65-inch"'),
+            "size_mm": Field("floats", length=2, doc="plate length x width"),
+            "inspection_pose": Field("floats", [], check=_empty_or_pose,
+                                     doc="overrides dp.inspection_pose ([] = use it)"),
+            "calibration": Field("str", "", doc="calibration file for this product's "
+                                                "camera positions (relative to "
+                                                "cell.data_dir; empty = cell.calibration)"),
+            "cameras": Table({
+                "plate_corner_mm": Field("floats", length=2,
+                                         doc="plate corner this camera sees, plate frame "
+                                             "(origin plate centre, x along the length)"),
+                "target_corner_mm": Field("floats", length=2,
+                                          doc="BLM corner this camera sees, target frame "
+                                              "(the frame the plate frame must coincide "
+                                              "with when placed)"),
+                "view_centre_mm": Field("floats", length=2,
+                                        doc="base x, y of the camera's optical axis at "
+                                            "this product's servo position"),
+                "plate_model": Field("str", doc="corner model of the plate "
+                                                "(relative to cell.data_dir)"),
+                "target_model": Field("str", doc="corner model of the BLM corner"),
+            }, required=()),
+        }, doc="product variants keyed by PLC PRODUCT number"),
+    },
+    "drip": {
+        "camera": Field("str", "drip", doc="camera name in [cameras]"),
+        "light_channel": Field("int", 1, min=1, max=16),
+        "light_level": Field("int", 160, min=0, max=255),
+        "light_settle_s": Field("float", 0.05, min=0, max=5),
+        "model": Field("str", "models/drip.npz", doc="drip template (relative to "
+                                                    "cell.data_dir)"),
+        "min_score": Field("float", 0.6, min=0, max=1, doc="match score accepted"),
+        "max_deformation": Field("float", 0.25, min=0, max=10,
+                                 doc="deformation above this is scrap (NG 104)"),
+        "home_pose": Field("floats", [300.0, 450.0, 350.0, 180.0, 0.0, 0.0], length=6,
+                           doc="park pose out of the drip camera's view"),
+        "pick_approach_mm": Field("float", 60.0, min=0, max=1000),
+        "pick_z_mm": Field("float", 8.0, min=-100, max=1500,
+                           doc="TCP z at the grasp (conveyor surface + part)"),
+        "grasp_rz_offset_deg": Field("float", 0.0, min=-360, max=360,
+                                     doc="tool rotation at image angle 0"),
+        "place_pose": Field("floats", [0.0, 650.0, 150.0, 180.0, 0.0, 0.0], length=6,
+                            doc="TCP pose over the output where the part is released"),
+        "speed_mm_s": Field("float", 400.0, min=1, max=3000),
+        "approach_speed_mm_s": Field("float", 100.0, min=1, max=3000),
+        "accel_mm_s2": Field("float", 2000.0, min=1, max=20000),
+        "vacuum_settle_s": Field("float", 0.1, min=0, max=10),
     },
 }
 
