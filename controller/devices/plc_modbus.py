@@ -49,6 +49,22 @@ WRITE_FUNCTION_CODES = frozenset((5, 6, 15, 16, 22, 23))
 
 
 # -- the register block served over Modbus TCP -----------------------------------------------
+class _TrackingTcpServer(ModbusTcpServer):
+    """ModbusTcpServer that remembers every connection handler, so that a stop
+    closes each accepted socket, even one whose peer left during the shutdown."""
+
+    def callback_new_connection(self):
+        handler = super().callback_new_connection()
+        self.handlers = [h for h in getattr(self, "handlers", []) if h.transport] + [handler]
+        return handler
+
+    def close_all(self) -> None:
+        for h in getattr(self, "handlers", []):
+            if h.transport:
+                h.transport.close()
+        self.handlers = []
+
+
 class RegisterServer:
     """HR 0-35 served by pymodbus's async TCP server in a background thread.
 
@@ -174,7 +190,7 @@ class RegisterServer:
         return asyncio.run_coroutine_threadsafe(coro, self._loop).result(timeout)
 
     async def _listen(self, port: int) -> None:
-        srv = ModbusTcpServer(self._devices, address=(self.host, port))
+        srv = _TrackingTcpServer(self._devices, address=(self.host, port))
         if self._core is None:
             self._core = srv.context
             self._regs = self._core.devices[self.unit_id].block["x"][2]
@@ -200,6 +216,9 @@ class RegisterServer:
         srv, self._server = self._server, None
         if srv is not None:
             await srv.shutdown()
+            await asyncio.sleep(0.02)   # accepts already under way finish here ...
+            srv.close_all()             # ... and are closed with the rest
+            await asyncio.sleep(0.01)   # let the closed transports release their sockets
 
     async def _action(self, func_code, _start, address, count, _regs, values):
         self.client_requests += 1
