@@ -1,0 +1,147 @@
+"""Serial backlight controller (the Light Protocol, docs/DEVICES.md) over pyserial.
+
+URLs: ``serial:///dev/ttyUSB0?baud=19200&timeout_s=0.5`` (a device path; baud
+default 19200, 8N1) and ``sim://light`` (starts :class:`mocks.light_emulator.LightEmulator`
+on a pseudo-terminal and talks to it over the same serial code; ``?channels=4``).
+No reply within the timeout raises :class:`~controller.errors.DeviceTimeout`; a
+reply that is not the protocol's, or an ``ERR`` reply, raises
+:class:`~controller.errors.LightError` naming the request.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+
+import serial
+
+from controller.devices.registry import DeviceUrl, register
+from controller.errors import ConfigError, DeviceConnectionError, DeviceTimeout, LightError
+
+log = logging.getLogger(__name__)
+
+
+class SerialLight:
+    """Light over a serial port.
+
+    Parameters
+    ----------
+    port : str
+        Device path (``/dev/ttyUSB0``, ``/dev/pts/3``).
+    baud : int
+    timeout_s : float
+        Reply timeout per request.
+    """
+
+    def __init__(self, port: str, *, name: str = "light", baud: int = 19200,
+                 timeout_s: float = 0.5, url: str | None = None, owned=None):
+        self.port, self.name, self.baud, self.timeout_s = port, name, int(baud), float(timeout_s)
+        self.url = url or f"serial://{port}"
+        self._ser: serial.Serial | None = None
+        self._lock = threading.Lock()
+        self._owned = owned   # an emulator this light started (sim://light)
+
+    def open(self) -> None:
+        if self._ser is not None:
+            return
+        if self._owned is not None and self._owned.port is None:
+            self._owned.start()
+            self.port = self._owned.port
+        try:
+            self._ser = serial.Serial(self.port, baudrate=self.baud, timeout=self.timeout_s,
+                                      write_timeout=self.timeout_s)
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceConnectionError(f"cannot open serial port {self.port}: {exc}",
+                                        device=self.url) from None
+
+    def close(self) -> None:
+        if self._ser is not None:
+            try:
+                self._ser.close()
+            except (serial.SerialException, OSError):
+                pass
+            self._ser = None
+        if self._owned is not None:
+            self._owned.stop()
+
+    def identify(self) -> str:
+        reply = self._request("ID?")
+        if not reply.startswith("ID "):
+            raise LightError(f"bad reply to ID?: {reply!r}", device=self.url, request="ID?")
+        return reply[3:]
+
+    def set_level(self, channel: int, level: int) -> None:
+        _check(channel, level)
+        req = f"SET {int(channel)} {int(level)}"
+        reply = self._request(req)
+        if reply != "OK":
+            raise LightError(f"bad reply {reply!r}", device=self.url, request=req)
+
+    def get_level(self, channel: int) -> int:
+        _check(channel, 0)
+        req = f"GET {int(channel)}"
+        reply = self._request(req)
+        parts = reply.split()
+        if len(parts) == 3 and parts[0] == "LEVEL" and parts[1] == str(int(channel)) \
+                and parts[2].isdigit() and 0 <= int(parts[2]) <= 255:
+            return int(parts[2])
+        raise LightError(f"bad reply {reply!r}", device=self.url, request=req)
+
+    def _request(self, line: str) -> str:
+        with self._lock:
+            if self._ser is None:
+                raise DeviceConnectionError("light not open", device=self.url, request=line)
+            try:
+                self._ser.reset_input_buffer()   # a late reply to an earlier request is dropped
+                self._ser.write((line + "\r\n").encode("ascii"))
+                raw = self._ser.read_until(b"\n")
+            except (serial.SerialException, OSError) as exc:
+                raise DeviceConnectionError(f"serial I/O failed: {exc}", device=self.url,
+                                            request=line) from None
+        if not raw.endswith(b"\n"):
+            raise DeviceTimeout(f"no reply within {self.timeout_s} s", device=self.url,
+                                request=line)
+        try:
+            reply = raw.decode("ascii").strip()
+        except UnicodeDecodeError:
+            raise LightError(f"garbled reply {raw!r}", device=self.url, request=line) from None
+        if reply.startswith("ERR"):
+            raise LightError(f"controller refused: {reply}", device=self.url, request=line)
+        return reply
+
+
+def _check(channel, level) -> None:
+    if isinstance(channel, bool) or not isinstance(channel, int) or not 1 <= channel <= 99:
+        raise LightError(f"light channel must be an integer 1..99, got {channel!r}")
+    if isinstance(level, bool) or not isinstance(level, int) or not 0 <= level <= 255:
+        raise LightError(f"light level must be an integer 0..255, got {level!r}")
+
+
+def _num(url: DeviceUrl, key: str, default, cast):
+    try:
+        return cast(url.query.get(key, default))
+    except ValueError:
+        raise ConfigError(f"{key}={url.query[key]!r} is not a number in {url.raw!r}",
+                          key="light.url") from None
+
+
+def _serial_factory(url: DeviceUrl, name: str, **_options):
+    port = (url.host + url.path) if url.host else url.path
+    if not port:
+        raise ConfigError(f"serial URL needs a device path: {url.raw!r}", key="light.url")
+    return SerialLight(port, name=name, baud=_num(url, "baud", 19200, int),
+                       timeout_s=_num(url, "timeout_s", 0.5, float), url=url.raw)
+
+
+def _sim_factory(url: DeviceUrl, name: str, **_options):
+    from mocks.light_emulator import LightEmulator
+    if url.host not in ("light", ""):
+        raise ConfigError(f"unknown simulated light {url.raw!r} (use sim://light)",
+                          key="light.url")
+    emu = LightEmulator(channels=_num(url, "channels", 4, int))
+    return SerialLight("", name=name, timeout_s=_num(url, "timeout_s", 0.5, float),
+                       url=url.raw, owned=emu)
+
+
+register("light", "serial", _serial_factory)
+register("light", "sim", _sim_factory)
