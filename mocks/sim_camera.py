@@ -1,0 +1,139 @@
+"""The Camera Protocol for the simulated cell's cameras: ``sim://dp1``, ``sim://dp2``, ``sim://drip``.
+
+URL: ``sim://NAME?world=HOST:PORT[&fault=KIND@N,...]``.  ``NAME`` is the
+world's camera (``dp1``, ``dp2``, ``drip``); ``world`` the address of the
+world server (:mod:`mocks.world_server`), filled in by
+:meth:`mocks.sim_cell.SimCell.start`.  ``fault`` injects faults from the
+config, as ros2_control mocks do: ``timeout@3`` (the 3rd grab gets no
+answer), ``corrupt@5`` (the 5th grab returns an incomplete frame); several
+comma-separated.  Faults can also be armed at run time through the world
+(``SimCell.inject_camera_fault``).
+
+A grab returns exactly what the world renders from the robot's true pose;
+the frame carries no truth (``meta`` holds only the grab counter).
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import time
+
+import numpy as np
+
+from controller.devices.base import Frame
+from controller.devices.registry import DeviceUrl, register
+from controller.errors import CameraError, CameraTimeout, ConfigError, FrameError
+from mocks.world_server import WorldClient
+
+log = logging.getLogger(__name__)
+
+CAMERAS = ("dp1", "dp2", "drip")
+
+
+def _parse_faults(text: str, url: str) -> dict[int, str]:
+    out: dict[int, str] = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        kind, _, n = item.partition("@")
+        if kind not in ("timeout", "corrupt") or not n.isdigit() or int(n) < 1:
+            raise ConfigError(f"camera fault must be timeout@N or corrupt@N (N >= 1), got "
+                              f"{item!r} in {url!r}")
+        out[int(n)] = kind
+    return out
+
+
+class SimCamera:
+    """A simulated camera of the world server.
+
+    Parameters
+    ----------
+    world : str
+        ``HOST:PORT`` of the world server.
+    camera : str
+        ``dp1`` | ``dp2`` | ``drip``.
+    name : str
+        The camera's name in the config (goes into each Frame).
+    faults : dict {grab number: "timeout" | "corrupt"}, optional
+    """
+
+    def __init__(self, world: str, camera: str, name: str, faults: dict | None = None,
+                 url: str = ""):
+        self.world, self.camera, self.name = world, camera, name
+        self.url = url or f"sim://{camera}?world={world}"
+        self.faults = dict(faults or {})
+        self.grabs = 0
+        self._client: WorldClient | None = None
+
+    def open(self) -> None:
+        if self._client is not None:
+            return
+        self._client = WorldClient(self.world, timeout_s=5.0)
+        try:
+            self._client.request("ping", timeout_s=5.0)
+        except (OSError, RuntimeError, ValueError) as exc:
+            self._client = None
+            raise CameraError(f"simulated camera cannot reach the world server at "
+                              f"{self.world}: {exc}", device=self.url) from None
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    def grab(self, timeout_s: float = 2.0) -> Frame:
+        """One frame: (H, W) uint8 for the DP cameras, (H, W, 3) uint8 BGR for ``drip``.
+
+        Raises
+        ------
+        CameraTimeout : no frame within ``timeout_s``.
+        FrameError : an incomplete or malformed frame.
+        CameraError : the camera is not open or the world refused.
+        """
+        if self._client is None:
+            raise CameraError("camera is not open", device=self.url, request="grab")
+        self.grabs += 1
+        fault = self.faults.get(self.grabs)
+        t0 = time.monotonic()
+        if fault == "timeout":
+            time.sleep(timeout_s)
+            raise CameraTimeout(f"no frame within {timeout_s:.2f} s (injected)", device=self.url,
+                                request="grab")
+        try:
+            reply, data = self._client.request("grab", timeout_s=timeout_s, camera=self.camera)
+        except (socket.timeout, TimeoutError):
+            raise CameraTimeout(f"no frame within {timeout_s:.2f} s", device=self.url,
+                                request="grab") from None
+        except (OSError, ValueError) as exc:
+            raise CameraError(f"link to the simulated camera lost: {exc}", device=self.url,
+                              request="grab") from None
+        except RuntimeError as exc:
+            raise CameraError(str(exc), device=self.url, request="grab") from None
+        shape = tuple(int(v) for v in reply.get("shape", ()))
+        if fault == "corrupt" or reply.get("status") != "complete":
+            raise FrameError(f"incomplete frame (grab {self.grabs})", device=self.url,
+                             request="grab")
+        if reply.get("dtype") != "uint8" or len(shape) not in (2, 3) \
+                or int(np.prod(shape)) != len(data):
+            raise FrameError(f"malformed frame: shape {shape}, {len(data)} bytes",
+                             device=self.url, request="grab")
+        img = np.frombuffer(data, np.uint8).reshape(shape).copy()
+        log.debug("%s: grab %d in %.0f ms", self.name, self.grabs, (time.monotonic() - t0) * 1e3)
+        return Frame(image=img, timestamp_s=float(reply["timestamp_s"]), camera=self.name,
+                     meta={"grab": self.grabs, "url": self.url})
+
+
+def _factory(url: DeviceUrl, name: str, **options) -> SimCamera:
+    cam = url.host or url.path.strip("/")
+    if cam not in CAMERAS:
+        raise ConfigError(f"simulated camera must be one of {', '.join(CAMERAS)}, got {cam!r} "
+                          f"in {url.raw!r}")
+    world = url.query.get("world") or options.get("world")
+    if not world:
+        raise ConfigError(f"{url.raw!r} names no world server: sim:// cameras run inside the "
+                          "simulated cell (start it with `cellctl run` / `cellctl calibrate` "
+                          "without --config, or SimCell), which fills in ?world=HOST:PORT")
+    return SimCamera(world, cam, name, _parse_faults(url.query.get("fault", ""), url.raw),
+                     url=url.raw)
+
+
+register("camera", "sim", _factory)

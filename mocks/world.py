@@ -1,0 +1,620 @@
+"""Ground truth of the simulated cell: parts, gripper, cameras (pure numpy, no sockets).
+
+The world knows where everything truly is.  It is driven by the robot's *true*
+TCP pose and digital outputs (fed in by :mod:`mocks.world_server`, which polls
+the UR emulator's side channel), never by what the controller believes.
+
+Frames and units
+----------------
+* Base frame of the robot, millimetres, in-plane angles in degrees or radians
+  as named; a positive in-plane angle turns base +x toward +y.
+* Image frame: pixels, x right, y down, pixel centres at integers; a positive
+  image angle turns +x toward +y.
+* A part frame (plate, target) has its origin at the part centre, x along the
+  length; ``plate_corner_mm`` / ``target_corner_mm`` of the config are in it.
+
+Cameras are orthographic (telecentric) onto the working plane, with a radial
+lens distortion applied to the rendered image by ``cv2.remap``: the true
+mapping of a detected (distorted) pixel is ``undistort`` then the linear map.
+A normal camera looking down has a base->image determinant < 0 (image y down);
+``mirrored=True`` flips the image x axis as well (a mirror in the optical path
+or a flipped sensor read-out), giving a determinant > 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from calib.geometry import Pose
+
+log = logging.getLogger(__name__)
+
+IMAGE_W, IMAGE_H = 2592, 1944
+
+
+# -- small 2D rigid transforms ----------------------------------------------------------------
+@dataclass(frozen=True)
+class Pose2D:
+    """An in-plane rigid pose: position (mm) and heading (rad, turns +x toward +y)."""
+
+    x_mm: float
+    y_mm: float
+    theta_rad: float = 0.0
+
+    def compose(self, other: "Pose2D") -> "Pose2D":
+        """``self * other`` (other expressed in self's frame)."""
+        c, s = math.cos(self.theta_rad), math.sin(self.theta_rad)
+        return Pose2D(self.x_mm + c * other.x_mm - s * other.y_mm,
+                      self.y_mm + s * other.x_mm + c * other.y_mm,
+                      self.theta_rad + other.theta_rad)
+
+    def inverse(self) -> "Pose2D":
+        c, s = math.cos(self.theta_rad), math.sin(self.theta_rad)
+        return Pose2D(-(c * self.x_mm + s * self.y_mm), -(-s * self.x_mm + c * self.y_mm),
+                      -self.theta_rad)
+
+    def apply(self, pts_mm) -> np.ndarray:
+        """Points (N, 2) in this frame -> the parent frame, (N, 2) float."""
+        p = np.atleast_2d(np.asarray(pts_mm, float))
+        c, s = math.cos(self.theta_rad), math.sin(self.theta_rad)
+        return p @ np.array([[c, s], [-s, c]]) + np.array([self.x_mm, self.y_mm])
+
+    def as_list(self) -> list[float]:
+        return [self.x_mm, self.y_mm, math.degrees(self.theta_rad)]
+
+
+def tcp_pose2d(pose: Pose) -> Pose2D:
+    """The TCP's in-plane pose: position and heading of the tool x axis about base z."""
+    R = pose.to_matrix()[:3, :3]
+    return Pose2D(pose.x_mm, pose.y_mm, math.atan2(R[1, 0], R[0, 0]))
+
+
+# -- cameras -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CameraModel:
+    """True geometry of one simulated camera.
+
+    Attributes
+    ----------
+    name : str
+    centre_xy_mm : (float, float)
+        Base point imaged at the image centre (before distortion).
+    mm_per_px : float
+    rot_deg : float
+        Rotation of the image axes about base z.
+    mirrored : bool
+        Image x flipped on top of the normal downward view (determinant > 0).
+    k1 : float
+        Radial distortion, normalised to the half diagonal: an image point at
+        distorted radius r (px) comes from ideal radius ``r (1 + k1 (r/r_n)^2)``.
+    width, height : int
+    """
+
+    name: str
+    centre_xy_mm: tuple[float, float]
+    mm_per_px: float
+    rot_deg: float = 0.0
+    mirrored: bool = False
+    k1: float = 0.0
+    width: int = IMAGE_W
+    height: int = IMAGE_H
+
+    @property
+    def principal_px(self) -> np.ndarray:
+        return np.array([(self.width - 1) / 2.0, (self.height - 1) / 2.0])
+
+    @property
+    def r_norm_px(self) -> float:
+        return math.hypot(self.width, self.height) / 2.0
+
+    @property
+    def L_px_per_mm(self) -> np.ndarray:
+        """Linear part of base xy (mm) -> ideal image (px), 2x2."""
+        a = math.radians(self.rot_deg)
+        Rm = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])  # R(-a)
+        S = np.diag([-1.0 if self.mirrored else 1.0, -1.0])  # image y down
+        return S @ Rm / self.mm_per_px
+
+    def base_to_ideal(self, xy_mm) -> np.ndarray:
+        p = np.atleast_2d(np.asarray(xy_mm, float)) - np.asarray(self.centre_xy_mm, float)
+        return p @ self.L_px_per_mm.T + self.principal_px
+
+    def ideal_to_base(self, px) -> np.ndarray:
+        p = np.atleast_2d(np.asarray(px, float)) - self.principal_px
+        return p @ np.linalg.inv(self.L_px_per_mm).T + np.asarray(self.centre_xy_mm, float)
+
+    def undistort(self, px) -> np.ndarray:
+        """Distorted (observed) pixel -> ideal pixel (explicit model)."""
+        p = np.atleast_2d(np.asarray(px, float)) - self.principal_px
+        r2 = (p ** 2).sum(1, keepdims=True) / self.r_norm_px ** 2
+        return p * (1.0 + self.k1 * r2) + self.principal_px
+
+    def distort(self, px) -> np.ndarray:
+        """Ideal pixel -> where it appears in the image (fixed-point inverse)."""
+        q = np.atleast_2d(np.asarray(px, float)) - self.principal_px
+        d = q.copy()
+        for _ in range(8):
+            r2 = (d ** 2).sum(1, keepdims=True) / self.r_norm_px ** 2
+            d = q / (1.0 + self.k1 * r2)
+        return d + self.principal_px
+
+    def pixel_to_base(self, px) -> np.ndarray:
+        """The TRUE mapping: observed pixel (N, 2) -> base xy (N, 2) mm."""
+        return self.ideal_to_base(self.undistort(px))
+
+    def base_to_pixel(self, xy_mm) -> np.ndarray:
+        return self.distort(self.base_to_ideal(xy_mm))
+
+    def image_angle_deg(self, base_dir_rad: float) -> float:
+        """Image angle of a base-frame direction (x right, y down, +x toward +y)."""
+        d = self.L_px_per_mm @ np.array([math.cos(base_dir_rad), math.sin(base_dir_rad)])
+        return math.degrees(math.atan2(d[1], d[0]))
+
+    def corner_in_image(self, corner_xy_mm, dir_a_rad: float, dir_b_rad: float):
+        """Ideal-image corner pose of a part corner whose interior lies between two base
+        directions: returns ``(x_px, y_px, angle_deg)`` with the interior the quadrant
+        from ``angle_deg`` to ``angle_deg + 90`` (image sense)."""
+        L = self.L_px_per_mm
+        da = L @ np.array([math.cos(dir_a_rad), math.sin(dir_a_rad)])
+        db = L @ np.array([math.cos(dir_b_rad), math.sin(dir_b_rad)])
+        first = da if da[0] * db[1] - da[1] * db[0] > 0 else db
+        p = self.base_to_ideal(corner_xy_mm)[0]
+        return float(p[0]), float(p[1]), math.degrees(math.atan2(first[1], first[0]))
+
+    def remap_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        """``cv2.remap`` maps: for each output (distorted) pixel, the ideal pixel to sample."""
+        key = (self.width, self.height, self.k1)
+        cached = _MAPS.get(key)
+        if cached is None:
+            ys, xs = np.mgrid[0:self.height, 0:self.width].astype(np.float32)
+            c = self.principal_px.astype(np.float32)
+            dx, dy = xs - c[0], ys - c[1]
+            f = 1.0 + np.float32(self.k1) * (dx * dx + dy * dy) / np.float32(self.r_norm_px ** 2)
+            cached = (c[0] + dx * f, c[1] + dy * f)
+            _MAPS.clear()
+            _MAPS[key] = cached
+        return cached
+
+    def apply_distortion(self, image: np.ndarray) -> np.ndarray:
+        if self.k1 == 0.0:
+            return image
+        mx, my = self.remap_maps()
+        return cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["centre_xy_mm"] = list(self.centre_xy_mm)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CameraModel":
+        d = dict(d)
+        d["centre_xy_mm"] = tuple(d["centre_xy_mm"])
+        return cls(**d)
+
+    def field_grid_px(self, n: int = 9, margin_px: float = 0.0) -> np.ndarray:
+        """An n x n grid of pixels over the field of view, (n*n, 2)."""
+        xs = np.linspace(margin_px, self.width - 1 - margin_px, n)
+        ys = np.linspace(margin_px, self.height - 1 - margin_px, n)
+        return np.array([(x, y) for y in ys for x in xs])
+
+
+_MAPS: dict = {}
+
+
+def mapping_error_mm(cam: CameraModel, fitted, n: int = 9) -> float:
+    """Largest distance (mm) between a fitted mapping and the true one over the field.
+
+    ``fitted(px) -> (N, 2) base mm`` for ``px`` of shape (N, 2) (observed pixels).
+    """
+    px = cam.field_grid_px(n)
+    return float(np.max(np.linalg.norm(np.asarray(fitted(px), float) - cam.pixel_to_base(px), axis=1)))
+
+
+# -- the world's settings -----------------------------------------------------------------------
+@dataclass
+class WorldSettings:
+    """Everything the world draws its randomness within (mm, deg)."""
+
+    seed: int = 0
+    product: str = "1"
+    target_nominal: tuple[float, float, float] = (800.0, 0.0, 0.0)   # x, y, theta_deg
+    target_jitter: tuple[float, float] = (2.0, 0.3)                   # +-mm, +-deg
+    feed_nominal: tuple[float, float, float] = (0.0, -850.0, 0.0)
+    feed_offset: tuple[float, float] = (5.0, 3.0)                     # +-mm, +-deg
+    feed_top_z_mm: float = 102.0
+    blm_top_z_mm: float = 50.0
+    plate_thickness_mm: float = 2.0
+    grip_tol_z_mm: float = 3.0
+    view_z_range_mm: tuple[float, float] = (50.0, 150.0)             # plate seen (in focus) here
+    camera_mount_error: tuple[float, float] = (1.5, 2.0)              # +-mm, +-deg
+    dp_mm_per_px: float = 0.05
+    dp_k1: tuple[float, float] = (2.0e-4, -1.5e-4)
+    dp_mirrored: tuple[bool, bool] = (False, True)
+    dp_difficulty: str = "easy"
+    detection_noise_px: float = 0.0          # per-grab jitter of the rendered corners
+    drip_centre_xy_mm: tuple[float, float] = (650.0, 700.0)
+    drip_mm_per_px: float = 0.2
+    drip_rot_deg: float = 0.5
+    drip_k1: float = 1.0e-4
+    conveyor_z_mm: float = 0.0
+    drip_part_top_mm: float = 8.0
+    drip_parts: tuple[int, int] = (3, 7)
+    drip_lighting: str = "medium"
+    light_nominal_level: int = 160
+
+
+def _cameras_section(cfg: dict, product: str) -> dict:
+    prods = cfg.get("dp", {}).get("products", {})
+    if product not in prods:
+        raise ValueError(f"product {product!r} not in the config's dp.products "
+                         f"({', '.join(sorted(prods)) or 'none'})")
+    return prods[product]
+
+
+@dataclass
+class Plate:
+    """A diffuser plate lying somewhere (not held): pose of its centre, top surface z."""
+
+    pose: Pose2D
+    z_top_mm: float
+    where: str = "feed"           # "feed" | "station" | "elsewhere"
+    pid: int = 0
+
+
+@dataclass
+class Held:
+    """What the vacuum gripper holds: a plate or a drip part, with its offset in the TCP frame."""
+
+    kind: str                     # "plate" | "drip"
+    offset: Pose2D                # part frame (plate centre / drip grasp point) in TCP frame
+    pid: int = 0
+    spec: object = None           # drip: the DripPartSpec as it was picked (shape params)
+
+
+@dataclass
+class PlaceTruth:
+    residual_mm: float            # largest plate-to-target corner distance
+    residual_deg: float
+    corner_errors_mm: list[float] = field(default_factory=list)
+    plate_pose: list[float] = field(default_factory=list)
+    target_pose: list[float] = field(default_factory=list)
+
+
+@dataclass
+class PickTruth:
+    picked: bool
+    on_top: bool = False
+    grasp_error_mm: float = float("nan")
+    ok: bool = False
+
+
+class World:
+    """The simulated cell's ground truth.
+
+    Parameters
+    ----------
+    cfg : dict
+        A loaded cell config (:func:`controller.config.load_config`): the
+        products' corner coordinates and camera view centres are read from
+        ``cfg["dp"]["products"]``.
+    settings : WorldSettings, optional
+
+    Call :meth:`update` with the robot's true TCP pose and digital outputs as
+    often as they are polled; call :meth:`new_cycle` when the PLC brings the
+    next module / batch; render with :mod:`mocks.world_render`-style helpers
+    (:meth:`dp_scene_for`, :meth:`drip_scene_for`).
+    """
+
+    def __init__(self, cfg: dict, settings: WorldSettings | None = None):
+        self.cfg = cfg
+        self.s = settings or WorldSettings()
+        self.rng = np.random.default_rng(self.s.seed)
+        self.vacuum_do = int(cfg.get("robot", {}).get("vacuum_do", 0))
+        self.tcp: Pose | None = None
+        self.vacuum = False
+        self.held: Held | None = None
+        self.plates: list[Plate] = []
+        self._pid = 0
+        self.last_place: PlaceTruth | None = None
+        self.last_pick: PickTruth | None = None
+        self.drip_dropped = 0
+        self.cycle = 0
+        self.grabs = 0
+        self.drip_light_level = self.s.light_nominal_level
+        self._mount = {n: (self.rng.uniform(-1, 1, 2) * self.s.camera_mount_error[0],
+                           self.rng.uniform(-1, 1) * self.s.camera_mount_error[1])
+                       for n in ("dp1", "dp2")}
+        self.set_product(self.s.product)
+        self.drip_cam = CameraModel("drip", tuple(self.s.drip_centre_xy_mm), self.s.drip_mm_per_px,
+                                    self.s.drip_rot_deg, False, self.s.drip_k1)
+        self.new_cycle()
+        self.new_batch()
+
+    # -- configuration ----------------------------------------------------------------------------
+    def set_product(self, product: str) -> None:
+        """Select the product variant: corner coordinates and the cameras' servo positions."""
+        sec = _cameras_section(self.cfg, str(product))
+        self.product = str(product)
+        self.size_mm = tuple(sec["size_mm"])
+        self.corner_cfg = {}
+        self.cams: dict[str, CameraModel] = {}
+        for k, name in enumerate(sorted(sec["cameras"])):
+            c = sec["cameras"][name]
+            self.corner_cfg[name] = c
+            dxy, drot = self._mount.get(name, (np.zeros(2), 0.0))
+            self.cams[name] = CameraModel(
+                name, (float(c["view_centre_mm"][0] + dxy[0]), float(c["view_centre_mm"][1] + dxy[1])),
+                self.s.dp_mm_per_px, float(drot), bool(self.s.dp_mirrored[k % 2]),
+                float(self.s.dp_k1[k % 2]))
+        self._films = {}
+
+    @property
+    def cameras(self) -> dict[str, CameraModel]:
+        return {**self.cams, "drip": self.drip_cam}
+
+    # -- cycle / batch ------------------------------------------------------------------------------
+    def new_cycle(self) -> None:
+        """A new BLM arrives at the station (random pose); placed plates leave with the old one."""
+        from mocks.dp_scene import random_dp_scene, CornerPose
+        x, y, th = self.s.target_nominal
+        jm, jd = self.s.target_jitter
+        self.target = Pose2D(x + self.rng.uniform(-jm, jm), y + self.rng.uniform(-jm, jm),
+                             math.radians(th + self.rng.uniform(-jd, jd)))
+        self.plates = [p for p in self.plates if p.where != "station"]
+        self.cycle += 1
+        self._films = {}
+        for name, cam in self.cams.items():
+            bx, by, ba = self.target_corner_image(name)
+            scene = random_dp_scene(np.random.default_rng(self.rng.integers(2**31)),
+                                    self.s.dp_difficulty, positive=False,
+                                    blm=CornerPose(bx, by, ba))
+            self._films[name] = scene
+        self._refill_feed()
+
+    def new_batch(self) -> None:
+        """The conveyor brings a new random batch of drip chambers."""
+        from mocks.drip_scene import random_drip_scene
+        lo, hi = self.s.drip_parts
+        self.drip = random_drip_scene(np.random.default_rng(self.rng.integers(2**31)),
+                                      int(self.rng.integers(lo, hi + 1)), self.s.drip_lighting)
+
+    def _refill_feed(self) -> None:
+        if any(p.where == "feed" for p in self.plates):
+            return
+        x, y, th = self.s.feed_nominal
+        om, od = self.s.feed_offset
+        self._pid += 1
+        self.plates.append(Plate(Pose2D(x + self.rng.uniform(-om, om), y + self.rng.uniform(-om, om),
+                                        math.radians(th + self.rng.uniform(-od, od))),
+                                 self.s.feed_top_z_mm, "feed", self._pid))
+
+    # -- corners -------------------------------------------------------------------------------------
+    def _corner(self, frame: Pose2D, corner_mm) -> tuple[np.ndarray, float, float]:
+        cx, cy = float(corner_mm[0]), float(corner_mm[1])
+        p = frame.apply([cx, cy])[0]
+        da = frame.theta_rad + (0.0 if cx < 0 else math.pi)   # interior towards the centre
+        db = frame.theta_rad + (math.pi / 2 if cy < 0 else -math.pi / 2)
+        return p, da, db
+
+    def target_corner_image(self, cam: str) -> tuple[float, float, float]:
+        p, da, db = self._corner(self.target, self.corner_cfg[cam]["target_corner_mm"])
+        return self.cams[cam].corner_in_image(p, da, db)
+
+    def plate_pose(self) -> Pose2D | None:
+        """True pose of the held plate (None when no plate is held)."""
+        if self.held is None or self.held.kind != "plate" or self.tcp is None:
+            return None
+        return tcp_pose2d(self.tcp).compose(self.held.offset)
+
+    def plate_corner_base(self, cam: str, plate: Pose2D | None = None) -> np.ndarray | None:
+        plate = plate or self.plate_pose()
+        if plate is None:
+            return None
+        return self._corner(plate, self.corner_cfg[cam]["plate_corner_mm"])[0]
+
+    def visible_plate(self) -> tuple[Pose2D, float] | None:
+        """The plate the DP cameras see (held in the focus range, else one lying on the BLM)."""
+        pp = self.plate_pose()
+        if pp is not None:
+            lo, hi = self.s.view_z_range_mm
+            if lo <= self.tcp.z_mm <= hi:
+                return pp, self.tcp.z_mm
+            return None
+        for p in self.plates:
+            if p.where == "station":
+                return p.pose, p.z_top_mm
+        return None
+
+    def true_corner_px(self, cam: str, which: str) -> tuple[float, float, float] | None:
+        """Where a corner truly appears in camera ``cam``'s image (distorted px, image angle)."""
+        if which == "target":
+            x, y, a = self.target_corner_image(cam)
+        else:
+            vp = self.visible_plate()
+            if vp is None:
+                return None
+            p, da, db = self._corner(vp[0], self.corner_cfg[cam]["plate_corner_mm"])
+            x, y, a = self.cams[cam].corner_in_image(p, da, db)
+        d = self.cams[cam].distort([x, y])[0]
+        return float(d[0]), float(d[1]), a
+
+    # -- the robot acts on the world -----------------------------------------------------------------
+    def update(self, tcp: Pose, digital_out) -> None:
+        """Feed the robot's TRUE TCP pose and digital outputs (sequence of bool)."""
+        self.tcp = tcp
+        vac = bool(digital_out[self.vacuum_do]) if len(digital_out) > self.vacuum_do else False
+        if vac and not self.vacuum:
+            self._vacuum_on()
+        elif self.vacuum and not vac:
+            self._vacuum_off()
+        self.vacuum = vac
+        if self.held is None and tcp.z_mm > self.s.feed_top_z_mm + 20.0:
+            self._refill_feed()
+
+    def _vacuum_on(self) -> None:
+        if self.held is not None:
+            return
+        t2 = tcp_pose2d(self.tcp)
+        for p in self.plates:
+            if abs(self.tcp.z_mm - p.z_top_mm) > self.s.grip_tol_z_mm:
+                continue
+            local = p.pose.inverse().apply([t2.x_mm, t2.y_mm])[0]
+            if abs(local[0]) <= self.size_mm[0] / 2 and abs(local[1]) <= self.size_mm[1] / 2:
+                self.held = Held("plate", t2.inverse().compose(p.pose), p.pid)
+                self.plates.remove(p)
+                log.info("world: plate %d attached, offset %s", p.pid, self.held.offset.as_list())
+                return
+        if abs(self.tcp.z_mm - (self.s.conveyor_z_mm + self.s.drip_part_top_mm)) <= self.s.grip_tol_z_mm:
+            self._pick_drip(t2)
+
+    def _pick_drip(self, t2: Pose2D) -> None:
+        from mocks.drip_scene import part_polygons, truth
+        px = self.drip_cam.base_to_ideal([t2.x_mm, t2.y_mm])[0]
+        under = []
+        for i, spec in enumerate(self.drip.parts):
+            g = part_polygons(spec)
+            if any(cv2.pointPolygonTest(s.astype(np.float32), (float(px[0]), float(px[1])), False) >= 0
+                   for s in g["shapes"]):
+                under.append(i)
+        if not under:
+            self.last_pick = PickTruth(False)
+            log.info("world: vacuum on over the conveyor but no part under the cup")
+            return
+        i = max(under, key=lambda k: self.drip.parts[k].z)
+        tr = truth(self.drip)[i]
+        grasp_mm = self.drip_cam.ideal_to_base([tr["x"], tr["y"]])[0]
+        err = float(np.hypot(*(grasp_mm - [t2.x_mm, t2.y_mm])))
+        on_top = tr["layer"] == "upper"
+        self.last_pick = PickTruth(True, on_top, err, on_top and err <= 2.0)
+        spec = self.drip.parts.pop(i)
+        ang_base = self._drip_base_angle(spec.angle_deg)
+        self.held = Held("drip", t2.inverse().compose(Pose2D(grasp_mm[0], grasp_mm[1], ang_base)),
+                         -1, spec)
+        log.info("world: drip part picked (on top %s, %.2f mm from its grasp point)", on_top, err)
+
+    def _drip_base_angle(self, image_angle_deg: float) -> float:
+        Li = np.linalg.inv(self.drip_cam.L_px_per_mm)
+        a = math.radians(image_angle_deg)
+        d = Li @ np.array([math.cos(a), math.sin(a)])
+        return math.atan2(d[1], d[0])
+
+    def _vacuum_off(self) -> None:
+        h, self.held = self.held, None
+        if h is None:
+            return
+        t2 = tcp_pose2d(self.tcp)
+        pose = t2.compose(h.offset)
+        if h.kind == "drip":
+            lying = abs(self.tcp.z_mm - (self.s.conveyor_z_mm + self.s.drip_part_top_mm)) \
+                <= self.s.grip_tol_z_mm
+            ideal = self.drip_cam.base_to_ideal([pose.x_mm, pose.y_mm])[0]
+            inside = 0 <= ideal[0] < self.drip_cam.width and 0 <= ideal[1] < self.drip_cam.height
+            if lying and inside:   # put back on the conveyor (the wizard's placed marks)
+                spec = dataclasses.replace(h.spec, x_px=float(ideal[0]), y_px=float(ideal[1]),
+                                           angle_deg=self.drip_cam.image_angle_deg(pose.theta_rad),
+                                           z=max([p.z for p in self.drip.parts], default=0) + 1)
+                self.drip.parts.append(spec)
+            else:
+                self.drip_dropped += 1
+            return
+        where = "elsewhere"
+        if abs(self.tcp.z_mm - (self.s.blm_top_z_mm + self.s.plate_thickness_mm)) <= self.s.grip_tol_z_mm:
+            where = "station"
+            self.last_place = self.place_truth(pose)
+            log.info("world: plate placed, true residual %.4f mm", self.last_place.residual_mm)
+        elif abs(self.tcp.z_mm - self.s.feed_top_z_mm) <= self.s.grip_tol_z_mm:
+            where = "feed"
+            self.plates = [p for p in self.plates if p.where != "feed"]
+        self.plates.append(Plate(pose, self.tcp.z_mm, where, h.pid))
+
+    def place_truth(self, plate: Pose2D) -> PlaceTruth:
+        """Residual of a plate pose against the target: the plate frame should coincide
+        with the target frame; largest distance over the four plate corners."""
+        L, W = self.size_mm
+        corners = np.array([[-L / 2, -W / 2], [L / 2, -W / 2], [L / 2, W / 2], [-L / 2, W / 2]])
+        d = np.linalg.norm(plate.apply(corners) - self.target.apply(corners), axis=1)
+        dth = math.degrees(math.remainder(plate.theta_rad - self.target.theta_rad, 2 * math.pi))
+        return PlaceTruth(float(d.max()), abs(dth), d.tolist(), plate.as_list(), self.target.as_list())
+
+    # -- rendering -------------------------------------------------------------------------------------
+    def dp_scene_for(self, cam: str, seed: int):
+        """The DpScene camera ``cam`` sees now (ideal image, before distortion)."""
+        from mocks.dp_scene import CornerPose
+        base = self._films[cam]
+        plate = None
+        vp = self.visible_plate()
+        if vp is not None:
+            p, da, db = self._corner(vp[0], self.corner_cfg[cam]["plate_corner_mm"])
+            x, y, a = self.cams[cam].corner_in_image(p, da, db)
+            plate = CornerPose(x, y, a)
+        jit = self.s.detection_noise_px
+        nr = np.random.default_rng(seed)
+        if jit > 0:
+            j = lambda c: None if c is None else CornerPose(c.x_px + nr.normal(0, jit),  # noqa: E731
+                                                             c.y_px + nr.normal(0, jit), c.angle_deg)
+            return dataclasses.replace(base, plate=j(plate), blm=j(base.blm), seed=seed)
+        return dataclasses.replace(base, plate=plate, seed=seed)
+
+    def render(self, cam: str) -> np.ndarray:
+        """Render camera ``cam`` (``dp1``/``dp2``: (H, W) uint8; ``drip``: (H, W, 3) uint8 BGR)."""
+        self.grabs += 1
+        seed = int(self.rng.integers(2**31 - 1))
+        if cam == "drip":
+            from mocks.drip_scene import render_drip_scene
+            img = render_drip_scene(self.drip_scene_for(seed))
+            return self.drip_cam.apply_distortion(img)
+        if cam not in self.cams:
+            raise KeyError(f"no camera {cam!r} in the world (have {', '.join(self.cameras)})")
+        from mocks.dp_scene import render_dp_scene
+        return self.cams[cam].apply_distortion(render_dp_scene(self.dp_scene_for(cam, seed)))
+
+    def drip_scene_for(self, seed: int):
+        parts = list(self.drip.parts)
+        if self.held is not None and self.held.kind == "drip" and self.tcp is not None \
+                and self.tcp.z_mm < self.s.conveyor_z_mm + 60.0:
+            pose = tcp_pose2d(self.tcp).compose(self.held.offset)
+            ideal = self.drip_cam.base_to_ideal([pose.x_mm, pose.y_mm])[0]
+            parts.append(dataclasses.replace(
+                self.held.spec, x_px=float(ideal[0]), y_px=float(ideal[1]),
+                angle_deg=self.drip_cam.image_angle_deg(pose.theta_rad),
+                z=max([p.z for p in parts], default=0) + 1))
+        level = max(0, min(255, int(self.drip_light_level)))
+        return dataclasses.replace(self.drip, parts=parts, seed=seed,
+                                   exposure=self.drip.exposure * level / self.s.light_nominal_level)
+
+    # -- truth ---------------------------------------------------------------------------------------------
+    def truth(self) -> dict:
+        """Everything a test or a report may know (JSON-able)."""
+        from mocks.drip_scene import truth as drip_truth
+        pp = self.plate_pose()
+        drip_parts = []
+        for t in drip_truth(self.drip):
+            xy = self.drip_cam.ideal_to_base([t["x"], t["y"]])[0]
+            d = self.drip_cam.distort([t["x"], t["y"]])[0]
+            drip_parts.append({"x_mm": float(xy[0]), "y_mm": float(xy[1]), "x_px": float(d[0]),
+                               "y_px": float(d[1]), "angle_deg": t["angle_deg"], "layer": t["layer"]})
+        return {
+            "cycle": self.cycle, "product": self.product, "grabs": self.grabs,
+            "cameras": {n: c.to_dict() for n, c in self.cameras.items()},
+            "target_pose": self.target.as_list(),
+            "tcp_pose": None if self.tcp is None else list(self.tcp.as_tuple()),
+            "vacuum": self.vacuum,
+            "held": None if self.held is None else {"kind": self.held.kind,
+                                                    "offset": self.held.offset.as_list()},
+            "plate_pose": None if pp is None else pp.as_list(),
+            "corners_px": {n: {"target": self.true_corner_px(n, "target"),
+                               "plate": self.true_corner_px(n, "plate")} for n in self.cams},
+            "plates": [{"pose": p.pose.as_list(), "z_top_mm": p.z_top_mm, "where": p.where}
+                       for p in self.plates],
+            "last_place": None if self.last_place is None else dataclasses.asdict(self.last_place),
+            "last_pick": None if self.last_pick is None else dataclasses.asdict(self.last_pick),
+            "drip_parts": drip_parts, "drip_dropped": self.drip_dropped,
+            "drip_light_level": self.drip_light_level,
+        }
