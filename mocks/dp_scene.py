@@ -343,13 +343,13 @@ def render_dp_scene(scene: DpScene) -> np.ndarray:
 _DIFFICULTY = {
     #            contrast   noise      plate blur  vignet     gain        films   transm.     tex amp   distr.(px)
     "easy": dict(contrast=(18, 30), noise=(1.0, 2.0), pblur=(1.0, 1.6), vig=(0.0, 0.15),
-                 gain=(0.9, 1.1), films=(2, 3), trans=(0.08, 0.15), tex=(8, 16), near=(60, 260),
+                 gain=(0.9, 1.1), films=(2, 3), trans=(0.08, 0.15), tex=(8, 16), near=(40, 200),
                  shading=(0, 3), rough=(0.5, 1.0)),
     "medium": dict(contrast=(10, 20), noise=(2.0, 3.5), pblur=(1.5, 2.5), vig=(0.1, 0.3),
-                   gain=(0.75, 1.25), films=(2, 4), trans=(0.12, 0.25), tex=(10, 24), near=(40, 200),
+                   gain=(0.75, 1.25), films=(2, 4), trans=(0.12, 0.25), tex=(10, 24), near=(30, 180),
                    shading=(0, 6), rough=(0.8, 1.5)),
     "hard": dict(contrast=(6, 12), noise=(3.0, 5.0), pblur=(2.0, 3.5), vig=(0.2, 0.4),
-                 gain=(0.6, 1.4), films=(3, 4), trans=(0.18, 0.32), tex=(14, 32), near=(25, 160),
+                 gain=(0.6, 1.4), films=(3, 4), trans=(0.18, 0.32), tex=(14, 32), near=(20, 150),
                  shading=(-10, 10), rough=(1.0, 2.0)),
 }
 TEXTURES = ("prism", "dots", "speckle", "prism", "speckle")
@@ -400,26 +400,23 @@ def random_dp_scene(rng: np.random.Generator, difficulty: str = "easy", positive
     n_films = int(rng.integers(p["films"][0], p["films"][1] + 1))
     films = []
     base_gray = rng.uniform(120, 200)
-    ref = plate if plate is not None else at(rng.uniform(40, 240), rng.uniform(40, 240), 0.0)
-    ra = math.radians(ref.angle_deg)
-    rc, rs = math.cos(ra), math.sin(ra)
-    n_out = max(1, int(rng.integers(1, n_films + 1)))
+    # the films fill the back plate: their corners lie 10..(near) px inside the BLM
+    # corner, so they sit around the plate's corner -- some outside the plate (seen
+    # sharp: distractors of the same shape), some under it (seen diffused)
+    lo, hi = p["near"]
     for k in range(n_films):
-        # film corners near the plate's: some outside the plate's quadrant (seen sharp,
-        # distractors of the same shape), the others under it (seen diffused)
-        r1, r2 = _u(rng, p["near"]), rng.uniform(-1, 1) * p["near"][1]
-        if k < n_out:
-            du, dv = (-r1, r2) if rng.random() < 0.5 else (r2, -r1)
-        else:
-            du, dv = r1, abs(r2)
-        fx = ref.x_px + rc * du - rs * dv
-        fy = ref.y_px + rs * du + rc * dv
-        bu = c * (fx - blm.x_px) + s * (fy - blm.y_px)
-        bv = -s * (fx - blm.x_px) + c * (fy - blm.y_px)
-        bu, bv = max(bu, 12.0 + 8 * k), max(bv, 12.0 + 8 * k)
+        du, dv = rng.uniform(10, 10 + hi), rng.uniform(10, 10 + hi)
+        if plate is not None and k == 0:
+            # at least one film corner close to the plate's corner, outside it
+            ref_u = c * (plate.x_px - blm.x_px) + s * (plate.y_px - blm.y_px)
+            ref_v = -s * (plate.x_px - blm.x_px) + c * (plate.y_px - blm.y_px)
+            r = _u(rng, (lo * 0.5, lo * 1.5))
+            du, dv = (ref_u - r, ref_v + rng.uniform(-r, r)) if rng.random() < 0.5 else \
+                (ref_u + rng.uniform(-r, r), ref_v - r)
+            du, dv = max(du, 8.0), max(dv, 8.0)
         tex = TEXTURES[int(rng.integers(len(TEXTURES)))]
         gray = float(np.clip(base_gray + rng.uniform(-35, 35), 60, 235))
-        films.append(FilmLayer(at(bu, bv, float(rng.normal(0, 0.7))), tex, gray, _u(rng, p["tex"]),
+        films.append(FilmLayer(at(du, dv, float(rng.normal(0, 0.7))), tex, gray, _u(rng, p["tex"]),
                                float(rng.uniform(5, 14)) if tex != "speckle" else float(rng.uniform(2, 6)),
                                float(rng.uniform(0.8, 0.97))))
     rng.shuffle(films)

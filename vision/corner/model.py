@@ -1,0 +1,301 @@
+"""The corner model and teaching it from one image.
+
+Image frame everywhere: x right, y down, pixels; a positive angle turns +x
+toward +y.  Template coordinates are relative to the reference point (the
+taught corner) in the training image's orientation.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from controller.errors import ImageError
+from vision.corner import surface as surf
+from vision.corner.image import check_roi, gradients, to_gray
+
+log = logging.getLogger(__name__)
+
+POLARITIES = ("use_polarity", "ignore_global_polarity", "ignore_local_polarity")
+
+
+@dataclass
+class CornerModel:
+    """A taught corner: shape template, surface template and parameters.
+
+    Attributes
+    ----------
+    points_xy : ndarray of shape (N, 2), float32
+        Template edge points relative to the reference point, pixels.
+    dirs_xy : ndarray of shape (N, 2), float32
+        Unit gradient directions at those points (Sobel, dark -> bright).
+    surface_rect : ndarray of shape (4,), float32
+        Surface ROI ``(x0, y0, x1, y1)`` relative to the reference point.
+    surface_std, surface_gz, surface_m : float, float, int
+        Taught surface std (gray levels, floored), the solved g_z, the top-m count.
+    polarity : str
+        One of :data:`POLARITIES`.
+    lambda_ : float
+        Weight of the shape score in the hybrid score U.
+    tau_score, tau_grad : float
+        Targets of the global and local surface scores on the taught surface.
+    min_contrast : float
+        Gradient magnitude (Sobel units, ~2x gray step) below which an image
+        point has no orientation.
+    smooth_sigma : float
+        Gaussian sigma (px) before the Sobel gradients.
+    reference_xy : tuple of float
+        The corner in the training image (for information).
+    train_shape : tuple of int
+        (H, W) of the training image.
+    """
+
+    points_xy: np.ndarray
+    dirs_xy: np.ndarray
+    surface_rect: np.ndarray
+    surface_std: float
+    surface_gz: float
+    surface_m: int
+    polarity: str = "ignore_global_polarity"
+    lambda_: float = 0.5
+    tau_score: float = 0.8
+    tau_grad: float = 0.98
+    min_contrast: float = 6.0
+    smooth_sigma: float = 1.0
+    reference_xy: tuple = (0.0, 0.0)
+    train_shape: tuple = (0, 0)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def radius_px(self) -> float:
+        """Largest distance of a template point from the reference point."""
+        return float(np.sqrt((self.points_xy.astype(np.float64) ** 2).sum(1)).max())
+
+    @property
+    def bbox(self) -> tuple[float, float, float, float]:
+        """Template bounding box (x0, y0, x1, y1) relative to the reference (edges and surface)."""
+        p = self.points_xy
+        r = self.surface_rect
+        return (float(min(p[:, 0].min(), r[0])), float(min(p[:, 1].min(), r[1])),
+                float(max(p[:, 0].max(), r[2])), float(max(p[:, 1].max(), r[3])))
+
+    def level(self, lev: int) -> tuple[np.ndarray, np.ndarray]:
+        """Template at pyramid level ``lev`` (scale 1/2**lev): unique points, mean unit dirs."""
+        key = ("level", lev)
+        if key not in self._cache:
+            f = 2.0 ** lev
+            q = np.round(self.points_xy / f).astype(np.int32)
+            keys = (q[:, 0].astype(np.int64) << 20) + q[:, 1]
+            _, inv = np.unique(keys, return_inverse=True)
+            n = int(inv.max()) + 1
+            pts = np.zeros((n, 2)); dirs = np.zeros((n, 2)); cnt = np.zeros(n)
+            np.add.at(pts, inv, self.points_xy / f)
+            np.add.at(dirs, inv, self.dirs_xy)
+            np.add.at(cnt, inv, 1)
+            pts /= cnt[:, None]
+            norm = np.linalg.norm(dirs, axis=1)
+            keep = norm > 0.5 * cnt  # drop cells whose directions disagree
+            dirs = dirs[keep] / norm[keep, None]
+            self._cache[key] = (pts[keep].astype(np.float32), dirs.astype(np.float32))
+        return self._cache[key]
+
+    def auto_levels(self, image_shape=None, max_levels: int = 5, min_points: int = 24) -> int:
+        """Number of pyramid levels above the base: coarsest level keeps >= ``min_points``
+        template points and a radius >= 12 px (and fits the image)."""
+        lev = 0
+        r = self.radius_px
+        while lev < max_levels:
+            nxt = lev + 1
+            if r / 2 ** nxt < 12 or len(self.level(nxt)[0]) < min_points:
+                break
+            if image_shape is not None and min(image_shape[:2]) / 2 ** nxt < 32:
+                break
+            lev = nxt
+        return lev
+
+
+def corner_rois(corner_xy, angle_deg: float = 0.0, arm_px: float = 400.0, margin_px: float = 10.0,
+                image_shape=None):
+    """Default shape and surface ROIs for a corner whose interior quadrant spans the
+    directions ``angle_deg`` and ``angle_deg + 90`` (x right, y down, positive angle
+    turns +x toward +y).
+
+    Returns
+    -------
+    shape_roi, surface_roi : tuple of 4 int
+        ``(x0, y0, x1, y1)``; the shape ROI covers both arms up to ``arm_px`` plus
+        ``margin_px`` outside; the surface ROI is a square inside the corner, from
+        0.12 to 0.45 of the arm length, away from both edges.  Clipped to the image
+        when ``image_shape`` is given.
+    """
+    cx, cy = float(corner_xy[0]), float(corner_xy[1])
+    a = math.radians(angle_deg)
+    ex = np.array([math.cos(a), math.sin(a)])
+    ey = np.array([-math.sin(a), math.cos(a)])
+    c = np.array([cx, cy])
+    quad = [c - margin_px * (ex + ey), c + (arm_px) * ex - margin_px * ey,
+            c + arm_px * (ex + ey), c - margin_px * ex + arm_px * ey]
+    q = np.array(quad)
+    shape = [q[:, 0].min(), q[:, 1].min(), q[:, 0].max() + 1, q[:, 1].max() + 1]
+    lo, hi = 0.12 * arm_px, 0.45 * arm_px
+    sq = np.array([c + lo * ex + lo * ey, c + hi * ex + lo * ey, c + hi * ex + hi * ey,
+                   c + lo * ex + hi * ey])
+    ctr = sq.mean(0)
+    half = 0.5 * (hi - lo) / (abs(math.cos(a)) + abs(math.sin(a)))
+    surface = [ctr[0] - half, ctr[1] - half, ctr[0] + half, ctr[1] + half]
+    out = []
+    for r in (shape, surface):
+        r = [int(round(v)) for v in r]
+        if image_shape is not None:
+            h, w = image_shape[:2]
+            r = [max(0, r[0]), max(0, r[1]), min(w, r[2]), min(h, r[3])]
+        out.append(tuple(r))
+    return out[0], out[1]
+
+
+def _default_surface_roi(pts_rel: np.ndarray, dirs: np.ndarray, corner, shape):
+    """Surface ROI when none is given: inside the cone of the two dominant arms."""
+    ang = np.degrees(np.arctan2(pts_rel[:, 1], pts_rel[:, 0]))
+    far = np.linalg.norm(pts_rel, axis=1) > 8
+    hist, edges = np.histogram(ang[far], bins=72, range=(-180, 180))
+    hist = hist + np.roll(hist, 1) + np.roll(hist, -1)
+    i1 = int(np.argmax(hist))
+    h2 = hist.copy()
+    for d in range(-6, 7):
+        h2[(i1 + d) % 72] = 0
+    i2 = int(np.argmax(h2))
+    a1, a2 = math.radians(edges[i1] + 2.5), math.radians(edges[i2] + 2.5)
+    arm = float(np.percentile(np.linalg.norm(pts_rel[far], axis=1), 90))
+    # the interior lies inside the smaller cone between the arms; start at the arm
+    # turned toward the other one by +90 deg
+    diff = (a2 - a1 + math.pi) % (2 * math.pi) - math.pi
+    start = a1 if diff > 0 else a2
+    _, roi = corner_rois(corner, math.degrees(start), arm, image_shape=shape)
+    return roi
+
+
+def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str = "ignore_global_polarity",
+                 lambda_: float = 0.5, tau_score: float = 0.8, tau_grad: float = 0.98,
+                 min_contrast: float | None = None, canny_low: float | None = None,
+                 canny_high: float | None = None, smooth_sigma: float = 1.0,
+                 min_component_px: int = 30, noise_floor: float = 1.5,
+                 max_points: int = 1500) -> CornerModel:
+    """Teach a corner model from one training image.
+
+    Parameters
+    ----------
+    image : ndarray (H, W) uint8/uint16, or BGR/BGRA colour (see :mod:`vision.corner.image`)
+    corner_xy : (float, float)
+        The reference point (the corner), pixels, x right, y down.
+    shape_roi : (x0, y0, x1, y1)
+        Where the Canny edges of the shape template are taken (x1, y1 exclusive).
+    surface_roi : (x0, y0, x1, y1), optional
+        The plate interior near the corner (texture-less surface template).
+        Default: a square inside the cone of the two dominant edge arms.
+    polarity : {'use_polarity', 'ignore_global_polarity', 'ignore_local_polarity'}
+        Default ignores global polarity (a plate brighter or darker than the films).
+    lambda_ : float
+        Weight of the shape score in U = lambda F + (1 - lambda) S.
+    tau_score, tau_grad : float
+        Targets of T_global and T_local on the taught surface (paper: tau_grad 0.98).
+    min_contrast : float, optional
+        Gradient magnitude below which a point has no orientation; default from
+        the taught edges (a quarter of their median magnitude, at least 3).
+    canny_low, canny_high : float, optional
+        Canny thresholds (Sobel L2 magnitude); default from the ROI's magnitudes.
+    smooth_sigma : float
+        Gaussian sigma before Sobel (px), used again at find time.
+    min_component_px : int
+        Edge chains shorter than this are dropped (texture, noise).
+    noise_floor : float
+        Sensor noise floor (gray std) for the surface template: a cleaner training
+        surface is taken as this noisy.
+    max_points : int
+        The template is thinned evenly to at most this many edge points.
+
+    Returns
+    -------
+    CornerModel
+
+    Raises
+    ------
+    ImageError
+        Bad image, ROI outside the image or empty, corner outside, no edges found.
+    """
+    if polarity not in POLARITIES:
+        raise ImageError(f"polarity must be one of {POLARITIES}, got {polarity!r}")
+    gray = to_gray(image, "training image")
+    h, w = gray.shape
+    x0, y0, x1, y1 = check_roi(shape_roi, gray.shape, "shape ROI")
+    try:
+        cx, cy = float(corner_xy[0]), float(corner_xy[1])
+    except (TypeError, ValueError, IndexError):
+        raise ImageError(f"corner must be X,Y, got {corner_xy!r}") from None
+    if not (0 <= cx < w and 0 <= cy < h):
+        raise ImageError(f"corner ({cx}, {cy}) lies outside the {w}x{h} training image")
+    g32 = gray.astype(np.float32)
+    gx, gy = gradients(g32, smooth_sigma)
+    mag = cv2.magnitude(gx, gy)
+    sm = cv2.GaussianBlur(gray, (0, 0), smooth_sigma) if smooth_sigma > 0 else gray
+    roi_mag = mag[y0:y1, x0:x1]
+    # noise-relative thresholds: gradient magnitudes of noise are Rayleigh-distributed
+    # (median ~1.18 sigma); most of a corner ROI is flat, so its median is the noise level
+    noise_mag = float(np.median(roi_mag))
+    if canny_high is None:
+        canny_high = max(8.0, 5.0 * noise_mag, 0.15 * float(np.percentile(roi_mag, 99.5)))
+    if canny_low is None:
+        canny_low = max(4.0, 0.5 * canny_high)
+    edges = cv2.Canny(sm[y0:y1, x0:x1], canny_low, canny_high, apertureSize=3, L2gradient=True)
+    n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(edges, connectivity=8)
+    small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_component_px)
+    edges[np.isin(labels, small)] = 0
+    ys, xs = np.nonzero(edges)
+    if len(xs) < 8:
+        raise ImageError(f"no usable edges in the shape ROI {shape_roi} (found {len(xs)} points); "
+                         "check the ROI and the contrast")
+    xs, ys = xs + x0, ys + y0
+    m = mag[ys, xs]
+    if min_contrast is None:
+        min_contrast = max(3.0, 2.0 * noise_mag, 0.25 * float(np.median(m)))
+    keep = m >= min_contrast
+    xs, ys, m = xs[keep], ys[keep], m[keep]
+    if len(xs) > max_points:
+        sel = np.linspace(0, len(xs) - 1, max_points).astype(int)
+        xs, ys, m = xs[sel], ys[sel], m[sel]
+    dirs = np.stack([gx[ys, xs] / m, gy[ys, xs] / m], 1).astype(np.float32)
+    pts = np.stack([xs - cx, ys - cy], 1).astype(np.float32)
+
+    if surface_roi is None:
+        surface_roi = _default_surface_roi(pts, dirs, (cx, cy), gray.shape)
+    sx0, sy0, sx1, sy1 = check_roi(surface_roi, gray.shape, "surface ROI")
+    patch = g32[sy0:sy1, sx0:sx1]
+    m_top = int(min(len(pts), max(1, (patch.size // 2))))
+    std, top = surf.patch_stats(patch, m_top)
+    std_t = max(std, noise_floor)
+    # the floor of g_z: the taught top-m gradient magnitudes of a noise_floor-noisy surface
+    gz_min = 2.5 * noise_floor * surf_gain() * tau_grad / math.sqrt(1 - tau_grad ** 2)
+    gz = surf.solve_gz(top, tau_grad, gz_min)
+    model = CornerModel(points_xy=pts, dirs_xy=dirs,
+                        surface_rect=np.array([sx0 - cx, sy0 - cy, sx1 - cx, sy1 - cy], np.float32),
+                        surface_std=float(std_t), surface_gz=float(gz), surface_m=m_top,
+                        polarity=polarity, lambda_=float(lambda_), tau_score=float(tau_score),
+                        tau_grad=float(tau_grad), min_contrast=float(min_contrast),
+                        smooth_sigma=float(smooth_sigma), reference_xy=(cx, cy), train_shape=(h, w))
+    log.info("taught corner at (%.1f, %.1f): %d edge points, radius %.0f px, surface std %.2f, gz %.1f",
+             cx, cy, len(pts), model.radius_px, std_t, gz)
+    return model
+
+
+@functools.lru_cache(maxsize=1)
+def surf_gain() -> float:
+    """RMS Sobel gradient magnitude of unit white noise after the surface Gaussian (sigma 1)."""
+    noise = np.random.default_rng(0).standard_normal((256, 256)).astype(np.float32)
+    g = cv2.GaussianBlur(noise, (0, 0), surf.SURFACE_SIGMA)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)[2:-2, 2:-2]
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)[2:-2, 2:-2]
+    return float(np.sqrt(np.mean(gx * gx + gy * gy)))

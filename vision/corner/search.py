@@ -1,0 +1,454 @@
+"""Finding a taught corner: pyramid, coarse exhaustive search, refinement, sub-pixel fit.
+
+Image frame: x right, y down, pixels; a positive angle turns +x toward +y.
+
+1. Pyramid by 2x2 area averaging; the coarsest level L is chosen from the
+   template (>= 24 points, radius >= 12 px) unless given.
+2. Level L, exhaustive over positions and angles (step 1.5 / radius_L rad):
+   the shape score is the mean cosine of orientation differences, computed as
+   a shifted sum of orientation-bin response maps (16 bins over 360 deg, or 8
+   over 180 deg when local polarity is ignored): each image point's unit
+   gradient gives ``R_b = cos(theta - b)``; each template point adds its bin's
+   map shifted by its offset.  Local maxima -> the top candidates.
+3. Each candidate is refined level by level in a +-2 px, +-2 angle-step window
+   with the exact cosine (vectorised gather of unit gradients; the paper's LUT
+   over 4-degree bins is an approximation of the same number).  The surface
+   score is computed at level 1 on the full-resolution image and the hybrid U
+   ranks the candidates; the best go to level 0 (with HALCON-style greedy early
+   termination), then to the sub-pixel fit: each template point looks along its
+   normal for the gradient peak (parabola), and a robust point-to-line least
+   squares solves (dx, dy, dtheta).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from controller.errors import ImageError
+from vision.corner import surface as surf
+from vision.corner.image import gradients, to_gray
+from vision.corner.model import POLARITIES, CornerModel
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MIN_SCORE = 0.7   # the documented default operating point (docs/CORNER_MATCHER.md)
+N_CANDIDATES = 10
+
+
+@dataclass(frozen=True)
+class CornerMatch:
+    """One found corner (image frame: x right, y down; positive angle turns +x toward +y).
+
+    Attributes
+    ----------
+    x, y : float
+        The taught corner point in this image, sub-pixel.
+    angle_deg : float
+        Rotation of the template in the image.
+    score : float
+        Hybrid score U in [0, 1].
+    shape_score : float
+        F_shape in [0, 1] (negative mean cosines clipped to 0).
+    surface_score : float
+        S in [0, 1] (mean of T_global / tau_score and T_local / tau_grad, each capped at 1).
+    t_global, t_local : float
+        The raw surface scores.
+    """
+
+    x: float
+    y: float
+    angle_deg: float
+    score: float
+    shape_score: float
+    surface_score: float
+    t_global: float = 0.0
+    t_local: float = 0.0
+
+
+def _rot(a_rad: float) -> np.ndarray:
+    c, s = math.cos(a_rad), math.sin(a_rad)
+    return np.array([[c, -s], [s, c]], np.float32)
+
+
+def _unit(gx, gy, thr):
+    mag = cv2.magnitude(gx, gy)
+    ok = mag >= thr
+    inv = np.zeros_like(mag)
+    np.divide(1.0, mag, out=inv, where=ok)
+    return gx * inv, gy * inv
+
+
+def _combine(c: np.ndarray, polarity: str, axis: int) -> np.ndarray:
+    if polarity == "ignore_local_polarity":
+        return np.abs(c).mean(axis)
+    s = c.mean(axis)
+    return np.abs(s) if polarity == "ignore_global_polarity" else s
+
+
+def _pyramid(gray: np.ndarray, levels: int) -> list[np.ndarray]:
+    pyr = [gray]
+    for _ in range(levels):
+        g = pyr[-1]
+        h, w = (g.shape[0] // 2) * 2, (g.shape[1] // 2) * 2
+        pyr.append(cv2.resize(g[:h, :w], (w // 2, h // 2), interpolation=cv2.INTER_AREA))
+    return pyr
+
+
+def _to_level(x0: float, lev: int) -> float:
+    return (x0 + 0.5) / 2 ** lev - 0.5
+
+
+def _from_level(xl: float, lev: int) -> float:
+    return (xl + 0.5) * 2 ** lev - 0.5
+
+
+def _angles(a0: float, a1: float, step: float) -> np.ndarray:
+    if a1 - a0 >= 360.0 - 1e-9:
+        n = max(1, int(math.ceil(360.0 / step)))
+        return np.arange(n) * (360.0 / n) - 180.0
+    n = max(1, int(math.ceil((a1 - a0) / step)))
+    return np.linspace(a0, a1, n + 1) if a1 > a0 else np.array([a0])
+
+
+# -- coarse level ---------------------------------------------------------------
+def _coarse(model, img_l, lev, angles_deg, polarity, n_cand, thr):
+    g = img_l.astype(np.float32)
+    gx, gy = gradients(g, 1.0)
+    ux, uy = _unit(gx, gy, model.min_contrast)
+    nb = 8 if polarity == "ignore_local_polarity" else 16
+    period = math.pi if nb == 8 else 2 * math.pi
+    pts, dirs = model.level(lev)
+    P = int(math.ceil(float(np.abs(pts).max()))) + 2
+    H, W = g.shape
+    maps = np.zeros((nb, H + 2 * P, W + 2 * P), np.float32)
+    for b in range(nb):
+        a = b * period / nb
+        r = math.cos(a) * ux + math.sin(a) * uy
+        maps[b, P:P + H, P:P + W] = np.abs(r) if nb == 8 else r
+    phi = np.arctan2(dirs[:, 1], dirs[:, 0])
+    best = np.full((H, W), -np.inf, np.float32)
+    best_k = np.zeros((H, W), np.int16)
+    acc = np.empty((H, W), np.float32)
+    for k, a_deg in enumerate(angles_deg):
+        a = math.radians(a_deg)
+        q = np.rint(pts @ _rot(a).T).astype(np.int32)
+        bins = np.rint((phi + a) / period * nb).astype(np.int32) % nb
+        key = np.unique(np.stack([bins, q[:, 1], q[:, 0]], 1), axis=0)
+        acc.fill(0.0)
+        for b, dy, dx in key:
+            np.add(acc, maps[b, P + dy:P + dy + H, P + dx:P + dx + W], out=acc)
+        if polarity == "ignore_global_polarity":
+            np.abs(acc, out=acc)
+        acc *= np.float32(1.0 / len(key))
+        better = acc > best
+        best[better] = acc[better]
+        best_k[better] = k
+    peaks = (best >= cv2.dilate(best, np.ones((3, 3), np.uint8))) & (best >= thr)
+    ys, xs = np.nonzero(peaks)
+    order = np.argsort(-best[ys, xs])[:n_cand]
+    return [(float(xs[i]), float(ys[i]), float(angles_deg[best_k[ys[i], xs[i]]]),
+             float(best[ys[i], xs[i]])) for i in order]
+
+
+# -- local evaluation ---------------------------------------------------------------
+class _Roi:
+    """Unit gradients of a window of one pyramid level around a pose."""
+
+    def __init__(self, img_l, x, y, radius, margin, sigma, thr):
+        H, W = img_l.shape
+        r = int(math.ceil(radius)) + margin
+        self.x0, self.y0 = max(0, int(x) - r), max(0, int(y) - r)
+        x1, y1 = min(W, int(x) + r + 1), min(H, int(y) + r + 1)
+        g = img_l[self.y0:y1, self.x0:x1].astype(np.float32)
+        self.gx, self.gy = gradients(g, sigma)
+        self.ux, self.uy = _unit(self.gx, self.gy, thr)
+        self.h, self.w = g.shape
+
+    def scores(self, pts, dirs, xs, ys, angles_deg, polarity, greedy=None):
+        """Shape scores of poses (every angle x every (x, y)), shape (A, P)."""
+        out = np.empty((len(angles_deg), len(xs)), np.float32)
+        for k, a_deg in enumerate(angles_deg):
+            R = _rot(math.radians(a_deg))
+            q = pts @ R.T
+            d = dirs @ R.T
+            px = np.rint(q[:, 0][None, :] + (xs - self.x0)[:, None]).astype(np.int32)
+            py = np.rint(q[:, 1][None, :] + (ys - self.y0)[:, None]).astype(np.int32)
+            inside = (px >= 0) & (px < self.w) & (py >= 0) & (py < self.h)
+            np.clip(px, 0, self.w - 1, out=px)
+            np.clip(py, 0, self.h - 1, out=py)
+            if greedy is None:
+                c = self.ux[py, px] * d[:, 0] + self.uy[py, px] * d[:, 1]
+                c[~inside] = 0.0
+                out[k] = _combine(c, polarity, 1)
+            else:
+                out[k] = self._greedy(px, py, inside, d, polarity, *greedy)
+        return out
+
+    def _greedy(self, px, py, inside, d, polarity, s_min, g):
+        n = px.shape[1]
+        f = (1.0 - g * s_min) / (1.0 - s_min) if s_min < 1 else 1.0
+        alive = np.ones(px.shape[0], bool)
+        total = np.zeros(px.shape[0], np.float64)
+        chunks = np.array_split(np.arange(n), 4)
+        j = 0
+        for ch in chunks:
+            idx = np.flatnonzero(alive)
+            if len(idx) == 0:
+                break
+            c = (self.ux[py[np.ix_(idx, ch)], px[np.ix_(idx, ch)]] * d[ch, 0]
+                 + self.uy[py[np.ix_(idx, ch)], px[np.ix_(idx, ch)]] * d[ch, 1])
+            c[~inside[np.ix_(idx, ch)]] = 0.0
+            if polarity == "ignore_local_polarity":
+                c = np.abs(c)
+            total[idx] += c.sum(1)
+            j += len(ch)
+            part = np.abs(total[idx]) if polarity == "ignore_global_polarity" else total[idx]
+            bound = min(s_min - 1.0 + f * j / n, s_min * j / n) * n
+            alive[idx[part < bound]] = False
+        res = np.abs(total) / n if polarity == "ignore_global_polarity" else total / n
+        res[~alive] = -1.0
+        return res
+
+    def sample(self, img, xs, ys):
+        return cv2.remap(img, (xs - self.x0).astype(np.float32), (ys - self.y0).astype(np.float32),
+                         cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _thin(pts, dirs, n_max):
+    if len(pts) <= n_max:
+        return pts, dirs
+    sel = np.linspace(0, len(pts) - 1, n_max).astype(int)
+    return pts[sel], dirs[sel]
+
+
+def _refine_level(model, img_l, lev, x, y, a_deg, step_deg, polarity, sigma, greedy=None,
+                  n_max=600):
+    pts, dirs = _thin(*model.level(lev), n_max)
+    roi = _Roi(img_l, x, y, float(np.abs(pts).max()) * 1.5, 4, sigma, model.min_contrast)
+    off = np.arange(-2, 3)
+    gx_, gy_ = np.meshgrid(off + round(x), off + round(y))
+    xs, ys = gx_.ravel().astype(np.float32), gy_.ravel().astype(np.float32)
+    angs = a_deg + np.arange(-2, 3) * step_deg
+    sc = roi.scores(pts, dirs, xs, ys, angs, polarity, greedy)
+    k, p = np.unravel_index(int(np.argmax(sc)), sc.shape)
+    # parabolic interpolation of the angle
+    a_best = float(angs[k])
+    if 0 < k < len(angs) - 1:
+        s0, s1, s2 = sc[k - 1, p], sc[k, p], sc[k + 1, p]
+        den = s0 - 2 * s1 + s2
+        if den < 0:
+            a_best += float(np.clip(0.5 * (s0 - s2) / den, -0.5, 0.5)) * step_deg
+    return float(xs[p]), float(ys[p]), a_best, float(sc[k, p]), roi
+
+
+# -- sub-pixel --------------------------------------------------------------------------
+def _subpixel(model, roi, x, y, a_deg, polarity, sign, iters=3, n_max=400):
+    pts, dirs = _thin(model.points_xy, model.dirs_xy, n_max)
+    s = np.arange(-3.0, 3.01, 0.5, dtype=np.float32)
+    cx, cy, a = x, y, math.radians(a_deg)
+    for _ in range(iters):
+        R = _rot(a)
+        q = pts @ R.T
+        nrm = dirs @ R.T
+        P = q + np.array([cx, cy], np.float32)
+        sx = P[:, 0:1] + nrm[:, 0:1] * s[None, :]
+        sy = P[:, 1:2] + nrm[:, 1:2] * s[None, :]
+        gxs = roi.sample(roi.gx, sx, sy)
+        gys = roi.sample(roi.gy, sx, sy)
+        prof = gxs * nrm[:, 0:1] + gys * nrm[:, 1:2]
+        if polarity == "ignore_local_polarity":
+            prof = np.abs(prof)
+        elif polarity == "ignore_global_polarity":
+            prof = prof * sign
+        k = np.argmax(prof, 1)
+        rows = np.arange(len(k))
+        ok = (k > 0) & (k < len(s) - 1) & (prof[rows, k] >= model.min_contrast)
+        if ok.sum() < 6:
+            break
+        k1 = k[ok]
+        r = rows[ok]
+        p0, p1, p2 = prof[r, k1 - 1], prof[r, k1], prof[r, k1 + 1]
+        den = p0 - 2 * p1 + p2
+        frac = np.where(den < 0, 0.5 * (p0 - p2) / np.where(den < 0, den, -1), 0.0)
+        delta = s[k1] + 0.5 * frac
+        n_ = nrm[ok].astype(np.float64)
+        v = (q[ok]).astype(np.float64)
+        J = n_[:, 1] * v[:, 0] * 1.0 - n_[:, 0] * v[:, 1]   # n . (rot90 v) = -n_x v_y + n_y v_x
+        A = np.stack([n_[:, 0], n_[:, 1], J], 1)
+        w = np.ones(len(delta))
+        for _ in range(3):  # Huber-weighted least squares
+            Aw = A * w[:, None]
+            sol, *_ = np.linalg.lstsq(Aw.T @ A, Aw.T @ delta, rcond=None)
+            res = np.abs(A @ sol - delta)
+            w = np.where(res < 0.5, 1.0, 0.5 / np.maximum(res, 1e-9))
+        cx += float(sol[0])
+        cy += float(sol[1])
+        a += float(sol[2])
+        if abs(sol[0]) + abs(sol[1]) < 1e-3 and abs(sol[2]) < 1e-5:
+            break
+    return cx, cy, math.degrees(a)
+
+
+# -- surface -----------------------------------------------------------------------------
+def surface_at(model: CornerModel, gray: np.ndarray, x: float, y: float, angle_deg: float):
+    """(S, T_global, T_local) of the model's surface ROI placed at a pose (full resolution)."""
+    sx0, sy0, sx1, sy1 = (float(v) for v in model.surface_rect)
+    w, h = int(round(sx1 - sx0)), int(round(sy1 - sy0))
+    R = _rot(math.radians(angle_deg)).astype(np.float64)
+    t = np.array([x, y]) + R @ np.array([sx0, sy0])
+    M = np.hstack([R, t[:, None]])
+    patch = cv2.warpAffine(gray, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    corners = (R @ np.array([[0, w, w, 0], [0, 0, h, h]], float)) + t[:, None]
+    H, W = gray.shape
+    inside = 1.0
+    if corners.min() < 0 or corners[0].max() > W - 1 or corners[1].max() > H - 1:
+        ones = cv2.warpAffine(np.ones_like(gray), M, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        inside = float(ones.mean())
+    std, top = surf.patch_stats(patch, model.surface_m)
+    s, tg, tl = surf.surface_score(std, top, model.surface_std, model.surface_gz,
+                                   model.tau_score, model.tau_grad)
+    return s * inside, tg, tl
+
+
+# -- public ---------------------------------------------------------------------------------
+def _overlap(model, m1, m2) -> float:
+    x0, y0, x1, y1 = model.bbox
+    c = np.array([(x0 + x1) / 2, (y0 + y1) / 2])
+    rects = []
+    for m in (m1, m2):
+        ctr = np.array([m.x, m.y]) + _rot(math.radians(m.angle_deg)).astype(float) @ c
+        rects.append(((float(ctr[0]), float(ctr[1])), (x1 - x0, y1 - y0), m.angle_deg))
+    ret, pts = cv2.rotatedRectangleIntersection(rects[0], rects[1])
+    if ret == cv2.INTERSECT_NONE or pts is None:
+        return 0.0
+    inter = cv2.contourArea(cv2.convexHull(pts))
+    return float(inter / max((x1 - x0) * (y1 - y0), 1e-9))
+
+
+def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
+                 min_score: float = DEFAULT_MIN_SCORE, max_matches: int = 1, max_overlap: float = 0.5,
+                 greediness: float = 0.8, polarity: str | None = None, num_levels: int | None = None,
+                 lambda_: float | None = None, subpixel: bool = True,
+                 n_candidates: int = N_CANDIDATES) -> list[CornerMatch]:
+    """Find the taught corner in an image.
+
+    Parameters
+    ----------
+    model : CornerModel
+    image : ndarray (H, W) uint8/uint16 or BGR/BGRA colour
+    angle_range_deg : (float, float)
+        Rotations searched, degrees (x right, y down, positive turns +x toward +y);
+        a span of 360 or more searches the full circle.
+    min_score : float
+        Threshold on the hybrid score U in [0, 1]; 0 always returns the best candidate.
+    max_matches : int
+        Most matches returned, best first.
+    max_overlap : float
+        Largest allowed overlap (of the template's rotated bounding boxes,
+        relative to its area) between two returned matches.
+    greediness : float
+        0 = safe search, 1 = fastest (HALCON's meaning), used at the finest level.
+    polarity : str, optional
+        Overrides the model's polarity mode.
+    num_levels : int, optional
+        Pyramid levels above the base; default from the model.
+    lambda_ : float, optional
+        Overrides the model's shape weight (1 = shape score alone).
+    subpixel : bool
+        Least-squares edge fit for sub-pixel position and fine angle.
+
+    Returns
+    -------
+    list of CornerMatch
+        Sorted by score, at most ``max_matches``; empty when none reaches ``min_score``.
+
+    Raises
+    ------
+    ImageError
+        Bad image, or one smaller than the template.
+    """
+    gray = to_gray(image)
+    polarity = polarity or model.polarity
+    if polarity not in POLARITIES:
+        raise ImageError(f"polarity must be one of {POLARITIES}, got {polarity!r}")
+    lam = model.lambda_ if lambda_ is None else float(lambda_)
+    a0, a1 = (float(v) for v in angle_range_deg)
+    if not (math.isfinite(a0) and math.isfinite(a1)) or a1 < a0:
+        raise ImageError(f"angle range must be A0,A1 with A0 <= A1, got {angle_range_deg!r}")
+    H, W = gray.shape
+    bx0, by0, bx1, by1 = model.bbox
+    if W < bx1 - bx0 or H < by1 - by0:
+        raise ImageError(f"image {W}x{H} is smaller than the template "
+                         f"({bx1 - bx0:.0f}x{by1 - by0:.0f} px)")
+    L = model.auto_levels(gray.shape) if num_levels is None else max(0, int(num_levels))
+    pyr = _pyramid(gray, L)
+    r0 = model.radius_px
+    need_shape = 0.0 if lam <= 0 else max(0.0, (min_score - (1.0 - lam)) / lam)
+
+    step_L = math.degrees(1.5 / max(r0 / 2 ** L, 1.0)) if L > 0 else math.degrees(1.0 / r0)
+    cands = _coarse(model, pyr[L], L, _angles(a0, a1, step_L), polarity, n_candidates,
+                    0.5 * need_shape)
+    refined = []
+    for (x, y, a, _) in cands:
+        step = step_L
+        score, roi = 0.0, None
+        for lev in range(L - 1, 0, -1):
+            step = math.degrees(1.0 / max(r0 / 2 ** lev, 1.0))
+            x, y = 2 * x + 0.5, 2 * y + 0.5
+            x, y, a, score, roi = _refine_level(model, pyr[lev], lev, x, y, a, step, polarity, 1.0)
+        # x, y are now at level min(L, 1)
+        x0f, y0f = (_from_level(x, 1), _from_level(y, 1)) if L > 0 else (x, y)
+        s, tg, tl = surface_at(model, gray, x0f, y0f, a) if lam < 1 else (0.0, 0.0, 0.0)
+        refined.append([lam * max(score, 0.0) + (1 - lam) * s, x0f, y0f, a, step])
+    refined.sort(key=lambda r: -r[0])
+
+    matches: list[CornerMatch] = []
+    greedy = (need_shape, float(np.clip(greediness, 0, 1))) if need_shape > 0 and greediness > 0 else None
+    step0 = math.degrees(1.0 / r0)
+    for _, x, y, a, _ in refined[:max_matches + 2]:
+        x, y, a, score, roi = _refine_level(model, gray, 0, x, y, a, step0, polarity,
+                                            model.smooth_sigma, greedy)
+        if score < 0:  # greedy search gave up: cannot reach min_score
+            continue
+        sign = 1.0
+        if subpixel:
+            pts, dirs = _thin(model.points_xy, model.dirs_xy, 400)
+            if polarity == "ignore_global_polarity":
+                raw = roi.scores(pts, dirs, np.array([x], np.float32), np.array([y], np.float32),
+                                 [a], "use_polarity")
+                sign = 1.0 if raw[0, 0] >= 0 else -1.0
+            x, y, a = _subpixel(model, roi, x, y, a, polarity, sign)
+        pts, dirs = _thin(model.points_xy, model.dirs_xy, 1500)
+        F = float(roi.scores(pts, dirs, np.array([x], np.float32), np.array([y], np.float32),
+                             [a], polarity)[0, 0])
+        F = max(F, 0.0)
+        s, tg, tl = surface_at(model, gray, x, y, a) if lam < 1 else (0.0, 0.0, 0.0)
+        U = lam * F + (1 - lam) * s
+        a_n = (a + 180.0) % 360.0 - 180.0
+        m = CornerMatch(x, y, a_n, float(np.clip(U, 0, 1)), F, s, tg, tl)
+        matches.append(m)
+    matches.sort(key=lambda m: -m.score)
+    out: list[CornerMatch] = []
+    for m in matches:
+        if m.score < min_score and not (min_score <= 0):
+            continue
+        if any(_overlap(model, m, o) > max_overlap for o in out):
+            continue
+        out.append(m)
+        if len(out) >= max_matches:
+            break
+    return out
+
+
+def find_corner(model: CornerModel, image, **kw) -> CornerMatch | None:
+    """The best match of :func:`find_corners`, or None (same keyword arguments)."""
+    kw["max_matches"] = 1
+    res = find_corners(model, image, **kw)
+    return res[0] if res else None

@@ -1,0 +1,98 @@
+"""The texture-less gray-scale surface scores of seed 001, Sec. 2.3.
+
+Global score (augmented NCC).  The surface patch is the vector
+``p = [q_1 .. q_n]``; it is augmented by one entry ``q_{n+1} = mean(p) + A`` and
+both the candidate and the ideal flat surface (all ``q_i`` equal, same
+augmentation) are mean-centred; ``T_global`` is the cosine between them.  With
+``sigma`` the standard deviation of ``p`` this is exactly::
+
+    T_global = 1 / sqrt(1 + (n + 1) sigma^2 / A^2)
+
+(see :func:`augmented_ncc`, which computes it from the vectors, and the test
+that checks both agree).  ``A`` -- the paper's ``q_{n+1}`` -- is solved at
+teach time so that the taught surface (its ``sigma_t``, floored at the sensor
+noise floor) *just* meets ``tau_score``:  ``A^2 = (n + 1) sigma_t^2 tau^2 /
+(1 - tau^2)``, hence ``T_global = 1 / sqrt(1 + (sigma / sigma_t)^2 (1/tau^2 - 1))``
+for any patch size.
+
+Local score (augmented gradients).  Each Sobel gradient ``g = (gx, gy)`` is
+augmented with ``g_z``; the point's score is the inner product of the
+normalised ``(gx, gy, g_z)`` with ``(0, 0, 1)``: ``g_z / sqrt(|g|^2 + g_z^2)``.
+``T_local`` averages it over the top-m points -- the m points with the
+*strongest* gradients, i.e. the least flat (taking the flattest would score
+every texture as flat) -- with m the size of the shape template.  ``g_z`` is
+solved at teach time so that the taught surface's ``T_local`` equals
+``tau_grad`` (0.98).
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+SURFACE_SIGMA = 1.0  # Gaussian before the surface statistics (as for the shape gradients)
+
+
+def patch_stats(patch_f32: np.ndarray, m: int) -> tuple[float, np.ndarray]:
+    """(std of the gray values, the m largest gradient magnitudes) of a surface patch."""
+    g = cv2.GaussianBlur(patch_f32, (0, 0), SURFACE_SIGMA, borderType=cv2.BORDER_REPLICATE)
+    std = float(g.std())
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)[1:-1, 1:-1]
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)[1:-1, 1:-1]
+    mag2 = (gx * gx + gy * gy).ravel()
+    m = int(min(max(m, 1), mag2.size))
+    top = np.partition(mag2, mag2.size - m)[mag2.size - m:]
+    return std, top
+
+
+def augmented_ncc(p: np.ndarray, A: float) -> float:
+    """T_global from the vectors themselves: cosine of the mean-centred augmented
+    candidate and the mean-centred augmented flat surface."""
+    p = np.asarray(p, np.float64).ravel()
+    q = np.append(p, p.mean() + A)
+    flat = np.append(np.full(p.size, p.mean()), p.mean() + A)
+    qc, fc = q - q.mean(), flat - flat.mean()
+    return float(qc @ fc / (np.linalg.norm(qc) * np.linalg.norm(fc)))
+
+
+def t_global(std: float, std_t: float, tau_score: float) -> float:
+    """Closed form of :func:`augmented_ncc` with A solved for the taught std ``std_t``."""
+    k = (1.0 / (tau_score * tau_score) - 1.0)
+    return 1.0 / math.sqrt(1.0 + (std / std_t) ** 2 * k)
+
+
+def augment_value(std_t: float, n: int, tau_score: float) -> float:
+    """The paper's q_{n+1} (above the mean): the A for which the taught surface scores tau_score."""
+    return math.sqrt((n + 1) * std_t ** 2 * tau_score ** 2 / (1.0 - tau_score ** 2))
+
+
+def t_local(top_mag2: np.ndarray, gz: float) -> float:
+    """Mean of g_z / |(gx, gy, g_z)| over the given (top-m) squared gradient magnitudes."""
+    return float(np.mean(gz / np.sqrt(top_mag2 + gz * gz)))
+
+
+def solve_gz(top_mag2: np.ndarray, tau_grad: float, gz_min: float) -> float:
+    """The g_z for which :func:`t_local` of the taught surface equals ``tau_grad`` (bisection),
+    floored at ``gz_min`` (a clean synthetic training image would otherwise give ~0)."""
+    lo, hi = 1e-6, 1e6
+    for _ in range(80):
+        mid = math.sqrt(lo * hi)
+        if t_local(top_mag2, mid) < tau_grad:
+            lo = mid
+        else:
+            hi = mid
+    return max(hi, gz_min)
+
+
+def surface_score(std: float, top_mag2: np.ndarray, std_t: float, gz: float,
+                  tau_score: float, tau_grad: float) -> tuple[float, float, float]:
+    """(S, T_global, T_local): S = mean of the two scores relative to their taught values, in [0, 1].
+
+    The taught surface (or a flatter one) gives S = 1; a textured one tends to 0.
+    """
+    tg = t_global(std, std_t, tau_score)
+    tl = t_local(top_mag2, gz)
+    s = 0.5 * (min(1.0, tg / tau_score) + min(1.0, tl / tau_grad))
+    return s, tg, tl
