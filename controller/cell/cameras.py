@@ -1,0 +1,88 @@
+"""Camera grabs with retries, in parallel for the two DP cameras.
+
+A grab that fails with :class:`~controller.errors.FrameError` (corrupt frame)
+or :class:`~controller.errors.CameraTimeout` is retried ``cameras.NAME.retries``
+times; then the cycle faults with :class:`~controller.errors.CameraError`
+(fault 4) naming the camera and the last error.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable
+
+from controller.devices.base import Frame
+from controller.errors import CameraError, CameraTimeout, ConfigError, FrameError
+
+log = logging.getLogger(__name__)
+
+
+class CameraSet:
+    """The cell's cameras by config name, with retrying and parallel grabs."""
+
+    def __init__(self, cameras: dict, cfg_cameras: dict):
+        self.cameras = dict(cameras)
+        self.cfg = cfg_cameras
+        self._pool = ThreadPoolExecutor(max_workers=max(1, min(4, len(cameras))),
+                                        thread_name_prefix="cell-cam")
+        self.retries_used = 0
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    def require(self, names) -> None:
+        missing = [n for n in names if n not in self.cameras]
+        if missing:
+            raise ConfigError(f"camera(s) {', '.join(missing)} not configured in [cameras] "
+                              f"(known: {', '.join(sorted(self.cameras))})")
+
+    def grab(self, name: str, token=None) -> Frame:
+        """One frame from ``name``, retried on FrameError / CameraTimeout."""
+        cam = self.cameras[name]
+        c = self.cfg.get(name, {})
+        retries, timeout = int(c.get("retries", 2)), float(c.get("timeout_s", 2.0))
+        last = None
+        for attempt in range(retries + 1):
+            if token is not None:
+                token.check()
+            try:
+                frame = cam.grab(timeout_s=timeout)
+                if attempt:
+                    log.info("camera %s: frame after %d retr%s", name, attempt,
+                             "y" if attempt == 1 else "ies")
+                return frame
+            except (FrameError, CameraTimeout) as exc:
+                last = exc
+                self.retries_used += 1
+                log.warning("camera %s: %s (attempt %d of %d)", name, exc, attempt + 1,
+                            retries + 1)
+        raise CameraError(f"no good frame after {retries + 1} attempts: {last}", device=name)
+
+    def grab_and(self, names, func: Callable[[str, Frame], object], token=None) -> dict:
+        """Grab each camera and run ``func(name, frame)`` on it, cameras in parallel.
+
+        Returns ``{name: (frame, func result)}``; the first exception is raised.
+        """
+        def one(n):
+            f = self.grab(n, token)
+            return f, func(n, f)
+        if len(names) == 1:
+            return {names[0]: one(names[0])}
+        futs = {n: self._pool.submit(one, n) for n in names}
+        out, first_exc = {}, None
+        for n, fut in futs.items():
+            try:
+                out[n] = fut.result()
+            except BaseException as exc:  # re-raised below after all finished
+                first_exc = first_exc or exc
+        if first_exc is not None:
+            raise first_exc
+        return out
+
+
+def timed(func, *a, **kw):
+    t0 = time.perf_counter()
+    r = func(*a, **kw)
+    return r, (time.perf_counter() - t0) * 1000.0
