@@ -1,0 +1,68 @@
+"""``cellctl sim``: bring up the simulated devices and print their URLs.
+
+Prints ONE JSON line when everything accepts connections, e.g.
+``{"robot": "ur://127.0.0.2", "robot_control": "127.0.0.2:30010",
+"plc": "modbus-tcp://127.0.0.1:1502", "light": "serial:///dev/pts/4"}``,
+then runs until Ctrl-C or SIGTERM, stops everything and exits 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import threading
+
+from controller.cli.common import print_json
+
+log = logging.getLogger(__name__)
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sim", help="start the simulated devices (UR, PLC, light)",
+                              description=__doc__)
+    p.add_argument("--robot-host", default=None,
+                   help="loopback address of the UR emulator (default: a free 127.x.y.z)")
+    p.add_argument("--plc-host", default="127.0.0.1", help="interface of the PLC emulator")
+    p.add_argument("--plc-port", type=int, default=1502, help="port of the PLC emulator "
+                   "(0: a free one)")
+    p.add_argument("--plc-cell", metavar="URL", default=None,
+                   help="modbus-server://IP:PORT: the PLC emulator is a client of this cell")
+    p.add_argument("--plc-recipes", default="1", help="recipes the PLC cycles through, e.g. 1,2")
+    p.add_argument("--plc-cycles", type=int, default=0, help="cycles to request (0: unlimited)")
+    p.add_argument("--fault-reset", choices=("auto", "never"), default="auto",
+                   help="PLC emulator's fault-reset policy")
+    p.add_argument("--noise-mm", type=float, default=0.03, help="UR repeatability noise")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-robot", action="store_true")
+    p.add_argument("--no-plc", action="store_true")
+    p.add_argument("--no-light", action="store_true")
+    p.add_argument("--allow-external", action="store_true",
+                   help="allow binding a non-loopback interface")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from controller.cli.common import floats
+    from mocks.plc_emulator import EmulatorPolicy
+    from mocks.sim_devices import SimDevices
+
+    recipes = tuple(int(v) for v in floats(args.plc_recipes, what="--plc-recipes"))
+    policy = EmulatorPolicy(recipes=recipes, cycles=args.plc_cycles or None,
+                            fault_reset=args.fault_reset)
+    stop = threading.Event()
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    sim = SimDevices(robot=not args.no_robot, plc=not args.no_plc, light=not args.no_light,
+                     robot_host=args.robot_host,
+                     ur_options={"noise_mm": args.noise_mm, "seed": args.seed},
+                     plc_host=args.plc_host, plc_port=args.plc_port, plc_policy=policy,
+                     plc_cell_url=args.plc_cell, allow_external=args.allow_external)
+    try:
+        sim.start()
+        print_json(sim.urls)
+        while not stop.wait(0.2):
+            pass
+    finally:
+        sim.stop()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
