@@ -1,0 +1,578 @@
+"""Universal Robots driver over ur_rtde (``ur://HOST``) and the emulated robot (``sim://ur``).
+
+Implements the :class:`~controller.devices.base.Robot` Protocol with the four
+ur_rtde interfaces: ``RTDEReceiveInterface`` (state), ``RTDEControlInterface``
+(motion; it uploads ur_rtde's control script), ``RTDEIOInterface`` (digital
+outputs) and ``DashboardClient`` (modes, unlock, power, brakes).
+
+Units: the Protocol speaks mm, mm/s, mm/s^2 and rotation vectors in rad; ur_rtde
+gets metres.  Joint moves take rad, rad/s, rad/s^2.
+
+Threading and pre-emption
+-------------------------
+Every move is sent **asynchronously** to ur_rtde (``moveL(..., async=True)``)
+and a blocking ``move_l`` waits by polling (:meth:`UrRobot.wait_motion`).
+ur_rtde's control script is blocked inside a *synchronous* ``movel`` and does
+not read a new command until it ends, so ``stopL`` from a second thread during
+a blocking ur_rtde move would only act after the move.  With async moves the
+script is idle while the robot moves and ``stopL`` acts at once.  ur_rtde's
+methods release the GIL (pybind11 ``gil_scoped_release``), its constructors
+do not.  Calls into the control interface are serialised by one lock; each
+async call returns within milliseconds, so :meth:`UrRobot.stop` from another
+thread (the cell's STOP / heartbeat-loss handler) is never held up by a move.
+
+Error mapping
+-------------
+protective or emergency stop -> :class:`RobotStopped` (``state`` names which);
+lost link / a failing ur_rtde call -> :class:`RobotConnectionError` (call
+:meth:`UrRobot.reconnect`, or ``open()`` again); a move not finished in time
+-> :class:`DeviceTimeout`; a target outside ``workspace_min_mm`` /
+``workspace_max_mm`` -> :class:`MotionLimitError` before anything is sent.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import math
+import socket
+import threading
+import time
+
+from calib.geometry import Pose
+from controller.devices.base import RobotState, RobotStatus
+from controller.devices.registry import DeviceUrl, register
+from controller.errors import (ConfigError, DeviceTimeout, MotionLimitError, RobotConnectionError,
+                               RobotError, RobotStopped)
+
+log = logging.getLogger(__name__)
+
+ROBOT_MODE_POWER_OFF, ROBOT_MODE_IDLE, ROBOT_MODE_RUNNING = 3, 5, 7
+SAFETY_BIT_PROTECTIVE, SAFETY_BIT_EMERGENCY = 2, 7
+SAFETY_MODE_ESTOPS = (6, 7)          # system / robot emergency stop
+N_DIGITAL_OUT = 18                   # 0-7 standard, 8-15 configurable, 16-17 tool
+MAX_TOOL_SPEED_MM_S, MAX_TOOL_ACCEL_MM_S2 = 3000.0, 150000.0
+STOP_DECEL_M_S2, STOP_DECEL_RAD_S2 = 2.0, 4.0
+
+# keys of the [robot] config section a caller may pass through as options
+_CONFIG_KEYS = {"url", "speed_mm_s", "accel_mm_s2", "vacuum_do", "max_correction_mm",
+                "max_correction_deg"}
+
+
+def _ur_rtde():
+    try:
+        import dashboard_client
+        import rtde_control
+        import rtde_io
+        import rtde_receive
+    except ImportError as exc:  # pragma: no cover - a core dependency
+        raise ConfigError(f"ur_rtde is not installed ({exc}); pip install 'ur-rtde>=1.6.5,<1.7'")
+    return rtde_receive, rtde_control, rtde_io, dashboard_client
+
+
+class UrRobot:
+    """A UR arm over ur_rtde.
+
+    Parameters
+    ----------
+    host : str
+        The controller's IP address or host name.
+    name : str
+        Device name in the config (for messages).
+    workspace_min_mm, workspace_max_mm : sequence of 3 float
+        Axis-aligned box (base frame, mm) every TCP target must lie in.
+    move_timeout_margin_s : float
+        A blocking move waits its profile time x1.5 plus this margin.
+    emulator : UrEmulatorProcess, optional
+        An emulator this driver owns (``sim://ur``); stopped on :meth:`close`.
+    """
+
+    def __init__(self, host: str, *, name: str = "robot", workspace_min_mm=(-1500, -1500, -100),
+                 workspace_max_mm=(1500, 1500, 1500), move_timeout_margin_s: float = 5.0,
+                 emulator=None):
+        if not host:
+            raise ConfigError("ur:// URL needs a host, e.g. ur://192.168.0.20")
+        self.host, self.name = host, name
+        self.workspace_min_mm = tuple(float(v) for v in workspace_min_mm)
+        self.workspace_max_mm = tuple(float(v) for v in workspace_max_mm)
+        if len(self.workspace_min_mm) != 3 or len(self.workspace_max_mm) != 3 or any(
+                lo >= hi for lo, hi in zip(self.workspace_min_mm, self.workspace_max_mm)):
+            raise ConfigError(f"workspace limits must be 3 numbers each with min < max, got "
+                              f"{self.workspace_min_mm} / {self.workspace_max_mm}")
+        self.move_timeout_margin_s = float(move_timeout_margin_s)
+        self.emulator = emulator
+        self._rcv = self._ctl = self._io = self._dash = None
+        self._lock = threading.RLock()
+        self._last_move_kind = "l"
+        self._expected_s = 0.0
+
+    @property
+    def url(self) -> str:
+        return f"ur://{self.host}"
+
+    # -- lifecycle --------------------------------------------------------------------
+    def open(self) -> None:
+        """Connect all interfaces.  The control script is uploaded when the robot is
+        ready (powered, brakes released, safety normal); otherwise on recovery."""
+        rtde_receive, _c, rtde_io, dashboard_client = _ur_rtde()
+        with self._lock:
+            if self._rcv is not None:
+                return
+            try:
+                self._dash = dashboard_client.DashboardClient(self.host)
+                self._dash.connect()
+                self._rcv = rtde_receive.RTDEReceiveInterface(self.host)
+                self._io = rtde_io.RTDEIOInterface(self.host)
+            except RuntimeError as exc:
+                self._drop_interfaces()
+                raise RobotConnectionError(f"cannot connect to the robot: {exc}",
+                                           device=self.url, request="open") from None
+            if self._robot_ready():
+                self._connect_control()
+        log.info("robot %s connected (%s)", self.name, self.url)
+
+    def close(self) -> None:
+        with self._lock:
+            self._drop_interfaces()
+        if self.emulator is not None:
+            self.emulator.stop()
+            self.emulator = None
+
+    def reconnect(self, timeout_s: float = 1.0) -> None:
+        """Drop every interface and connect again (after a lost link).
+
+        Checks first that the controller answers on the dashboard port, so a call
+        during the outage fails fast with RobotConnectionError and keeps the old
+        interfaces for the next attempt."""
+        with self._lock:
+            if not self.reachable(timeout_s):
+                raise RobotConnectionError("robot not reachable (dashboard port 29999 does not "
+                                           "answer)", device=self.url, request="reconnect")
+            self._drop_interfaces()
+            self.open()
+
+    def reachable(self, timeout_s: float = 1.0) -> bool:
+        """True when the dashboard server accepts a connection and greets within ``timeout_s``."""
+        try:
+            with socket.create_connection((self.host, 29999), timeout=timeout_s) as s:
+                s.settimeout(timeout_s)
+                return s.recv(256).startswith(b"Connected")
+        except OSError:
+            return False
+
+    def _drop_interfaces(self) -> None:
+        for attr in ("_ctl", "_io", "_rcv", "_dash"):
+            obj = getattr(self, attr)
+            setattr(self, attr, None)
+            if obj is None:
+                continue
+            try:
+                obj.disconnect()
+            except RuntimeError as exc:
+                log.debug("disconnect %s: %s", attr, exc)
+                if attr == "_io":
+                    _dispose_broken_io(obj)
+
+    def _connect_control(self) -> None:
+        _r, rtde_control, _i, _d = _ur_rtde()
+        try:
+            self._ctl = rtde_control.RTDEControlInterface(self.host)
+        except RuntimeError as exc:
+            self._ctl = None
+            raise RobotConnectionError(f"cannot start the ur_rtde control script: {exc}",
+                                       device=self.url, request="open control") from None
+
+    # -- state -------------------------------------------------------------------------
+    def _receiver(self):
+        r = self._rcv
+        if r is None:
+            raise RobotConnectionError("robot not connected (call open())", device=self.url)
+        if not r.isConnected():
+            raise RobotConnectionError("robot link lost (RTDE receive disconnected)",
+                                       device=self.url, request="status")
+        return r
+
+    def _robot_ready(self) -> bool:
+        r = self._receiver()
+        return (r.getRobotMode() == ROBOT_MODE_RUNNING and r.getSafetyMode() in (1, 2)
+                and not self._stop_state(r))
+
+    @staticmethod
+    def _stop_state(r) -> RobotState | None:
+        bits = r.getSafetyStatusBits()
+        if bits >> SAFETY_BIT_EMERGENCY & 1 or r.getSafetyMode() in SAFETY_MODE_ESTOPS:
+            return RobotState.EMERGENCY_STOP
+        if bits >> SAFETY_BIT_PROTECTIVE & 1:
+            return RobotState.PROTECTIVE_STOP
+        return None
+
+    def status(self) -> RobotStatus:
+        try:
+            r = self._receiver()
+        except RobotConnectionError:
+            return RobotStatus(RobotState.DISCONNECTED, None, None)
+        try:
+            stop = self._stop_state(r)
+            mode, safety = r.getRobotMode(), r.getSafetyMode()
+            pose = Pose.from_ur(r.getActualTCPPose())
+            q = tuple(float(v) for v in r.getActualQ())
+            bits = r.getActualDigitalOutputBits()
+            running = r.getRuntimeState() == 2
+        except RuntimeError:
+            return RobotStatus(RobotState.DISCONNECTED, None, None)
+        if stop is not None:
+            state = stop
+        elif mode != ROBOT_MODE_RUNNING or not running or self._ctl is None:
+            state = RobotState.NOT_READY
+        elif self.is_moving():
+            state = RobotState.MOVING
+        else:
+            state = RobotState.IDLE
+        return RobotStatus(state, pose, q, robot_mode=mode, safety_mode=safety,
+                           digital_out=tuple(bool(bits >> k & 1) for k in range(N_DIGITAL_OUT)))
+
+    def tcp_pose(self) -> Pose:
+        try:
+            return Pose.from_ur(self._receiver().getActualTCPPose())
+        except RuntimeError as exc:
+            raise RobotConnectionError(f"reading the TCP pose failed: {exc}", device=self.url)
+
+    def joints_rad(self) -> tuple[float, ...]:
+        try:
+            return tuple(float(v) for v in self._receiver().getActualQ())
+        except RuntimeError as exc:
+            raise RobotConnectionError(f"reading the joints failed: {exc}", device=self.url)
+
+    def check_target(self, target: Pose) -> None:
+        """Raise MotionLimitError when ``target`` lies outside the workspace box."""
+        vals = target.as_tuple()
+        if not all(math.isfinite(v) for v in vals):
+            raise MotionLimitError(f"target pose has non-finite values: {vals}", device=self.url)
+        for axis, v, lo, hi in zip("xyz", vals[:3], self.workspace_min_mm, self.workspace_max_mm):
+            if not lo <= v <= hi:
+                raise MotionLimitError(
+                    f"target {axis}={v:.3f} mm is outside the workspace [{lo:g}, {hi:g}] mm "
+                    f"(robot.workspace_min_mm / workspace_max_mm)", device=self.url,
+                    request=f"move_l {_fmt_pose(target)}")
+
+    # -- motion ------------------------------------------------------------------------------
+    def _raise_if_stopped(self, request: str) -> None:
+        r = self._receiver()
+        stop = self._stop_state(r)
+        if stop is not None:
+            raise RobotStopped(f"robot is in {stop.value.replace('_', ' ')}", device=self.url,
+                               state=stop.value, request=request)
+
+    def _control(self, request: str):
+        """The control interface, with the control script running (uploaded again if needed)."""
+        self._raise_if_stopped(request)
+        r = self._receiver()
+        if r.getRobotMode() != ROBOT_MODE_RUNNING:
+            raise RobotError(f"robot not ready (robot mode {r.getRobotMode()}: power on and "
+                             "release the brakes)", device=self.url, state="not_ready",
+                             request=request)
+        if self._ctl is None:
+            self._connect_control()
+        elif r.getRuntimeState() != 2:
+            self._restart_script()
+        return self._ctl
+
+    def _restart_script(self) -> None:
+        try:
+            self._ctl.reuploadScript()
+        except RuntimeError as exc:
+            raise RobotConnectionError(f"re-uploading the control script failed: {exc}",
+                                       device=self.url) from None
+        deadline = time.monotonic() + 5.0
+        while self._receiver().getRuntimeState() != 2:
+            if time.monotonic() > deadline:
+                raise DeviceTimeout("the control script did not start within 5 s",
+                                    device=self.url, request="reupload script")
+            time.sleep(0.01)
+
+    def _send_move(self, kind: str, request: str, call, expected_s: float) -> None:
+        with self._lock:
+            ctl = self._control(request)
+            try:
+                ok = call(ctl)
+            except RuntimeError as exc:
+                raise RobotConnectionError(f"robot link lost during {request}: {exc}",
+                                           device=self.url, request=request) from None
+            if not ok:
+                self._raise_if_stopped(request)
+                raise RobotError(f"robot refused {request} (control script not running?)",
+                                 device=self.url, request=request)
+            self._last_move_kind = kind
+            self._expected_s = expected_s
+
+    def move_l(self, target: Pose, speed_mm_s: float = 100.0, accel_mm_s2: float = 500.0,
+               asynchronous: bool = False) -> None:
+        """Linear move of the TCP to ``target`` (base frame, mm / rad rotvec)."""
+        self.check_target(target)
+        _check_range("speed_mm_s", speed_mm_s, MAX_TOOL_SPEED_MM_S)
+        _check_range("accel_mm_s2", accel_mm_s2, MAX_TOOL_ACCEL_MM_S2)
+        start = self.tcp_pose()
+        dist = float(((target.position_mm - start.position_mm) ** 2).sum() ** 0.5)
+        expected = profile_time_s(dist, speed_mm_s, accel_mm_s2)
+        request = f"move_l {_fmt_pose(target)} v={speed_mm_s:g} mm/s"
+        self._send_move("l", request, lambda c: c.moveL(target.to_ur(), speed_mm_s / 1000.0,
+                                                        accel_mm_s2 / 1000.0, True), expected)
+        if not asynchronous:
+            self.wait_motion(expected * 1.5 + self.move_timeout_margin_s)
+
+    def move_j(self, joints_rad, speed_rad_s: float = 0.5, accel_rad_s2: float = 1.0,
+               asynchronous: bool = False) -> None:
+        """Joint move to ``joints_rad`` (6 angles, rad)."""
+        q = [float(v) for v in joints_rad]
+        if len(q) != 6 or not all(math.isfinite(v) for v in q):
+            raise MotionLimitError(f"move_j needs 6 finite joint angles, got {joints_rad!r}")
+        _check_range("speed_rad_s", speed_rad_s, 3.14)
+        _check_range("accel_rad_s2", accel_rad_s2, 40.0)
+        cur = self.joints_rad()
+        expected = profile_time_s(max(abs(a - b) for a, b in zip(q, cur)), speed_rad_s,
+                                  accel_rad_s2)
+        request = f"move_j {[round(v, 4) for v in q]}"
+        self._send_move("j", request, lambda c: c.moveJ(q, speed_rad_s, accel_rad_s2, True),
+                        expected)
+        if not asynchronous:
+            self.wait_motion(expected * 1.5 + self.move_timeout_margin_s)
+
+    def is_moving(self) -> bool:
+        ctl = self._ctl
+        if ctl is None:
+            return False
+        try:
+            r = self._receiver()
+            if r.getRuntimeState() != 2:
+                return False
+            return ctl.getAsyncOperationProgress() >= 0
+        except RuntimeError:
+            return False
+
+    def wait_motion(self, timeout_s: float) -> None:
+        """Wait until the current move ends; raise RobotStopped / RobotConnectionError /
+        DeviceTimeout (the move is *not* stopped on timeout: call :meth:`stop`)."""
+        deadline = time.monotonic() + float(timeout_s)
+        while True:
+            self._raise_if_stopped("wait_motion")
+            if not self.is_moving():
+                r = self._receiver()
+                if self._ctl is not None and r.getRuntimeState() != 2:
+                    raise RobotError("the control script stopped during the move",
+                                     device=self.url, request="wait_motion")
+                return
+            if time.monotonic() > deadline:
+                raise DeviceTimeout(f"move not finished within {timeout_s:.1f} s",
+                                    device=self.url, request="wait_motion")
+            time.sleep(0.004)
+
+    def stop(self) -> None:
+        """Decelerate and stop any motion now (safe to call from another thread)."""
+        with self._lock:
+            ctl = self._ctl
+            if ctl is None:
+                return
+            try:
+                if self._rcv is None or not self._rcv.isConnected() or \
+                        self._rcv.getRuntimeState() != 2:
+                    return
+                if self._last_move_kind == "j":
+                    ctl.stopJ(STOP_DECEL_RAD_S2, False)
+                else:
+                    ctl.stopL(STOP_DECEL_M_S2, False)
+            except RuntimeError as exc:
+                raise RobotConnectionError(f"stop failed: {exc}", device=self.url) from None
+
+    # -- IO ------------------------------------------------------------------------------------
+    def set_digital_out(self, pin: int, value: bool, confirm_timeout_s: float = 0.5) -> None:
+        """Set digital output ``pin`` (0-7 standard, 8-15 configurable, 16-17 tool) and
+        wait until the controller reports it."""
+        pin = _check_pin(pin)
+        self._receiver()  # a lost link shows here first (RTDE IO writes never fail)
+        io = self._io
+        if io is None:
+            raise RobotConnectionError("robot not connected (call open())", device=self.url)
+        try:
+            if pin < 8:
+                ok = io.setStandardDigitalOut(pin, bool(value))
+            elif pin < 16:
+                ok = io.setConfigurableDigitalOut(pin - 8, bool(value))
+            else:
+                ok = io.setToolDigitalOut(pin - 16, bool(value))
+        except RuntimeError as exc:
+            raise RobotConnectionError(f"setting DO{pin} failed: {exc}", device=self.url) from None
+        if not ok:
+            raise RobotConnectionError(f"setting DO{pin} failed (RTDE IO link)", device=self.url)
+        deadline = time.monotonic() + confirm_timeout_s
+        while self.get_digital_out(pin) != bool(value):
+            if time.monotonic() > deadline:
+                raise DeviceTimeout(f"DO{pin} did not read back {bool(value)} within "
+                                    f"{confirm_timeout_s:g} s", device=self.url)
+            time.sleep(0.004)
+
+    def get_digital_out(self, pin: int) -> bool:
+        pin = _check_pin(pin)
+        try:
+            return bool(self._receiver().getActualDigitalOutputBits() >> pin & 1)
+        except RuntimeError as exc:
+            raise RobotConnectionError(f"reading DO{pin} failed: {exc}", device=self.url)
+
+    # -- recovery --------------------------------------------------------------------------------
+    def unlock_protective_stop(self, timeout_s: float = 15.0) -> None:
+        """Recover from a protective stop (or a *released* emergency stop) via the dashboard:
+        close the safety popup, unlock, power on and release the brakes when needed, then
+        restart the control script.  Raises RobotStopped while the e-stop is still engaged."""
+        with self._lock:
+            r, dash = self._receiver(), self._dash
+            deadline = time.monotonic() + timeout_s
+            try:
+                dash.closeSafetyPopup()
+                if self._stop_state(r) is not None or r.getSafetyMode() != 1:
+                    while True:
+                        try:
+                            dash.unlockProtectiveStop()
+                            break
+                        except RuntimeError as exc:  # ur_rtde raises logic_error -> RuntimeError
+                            if "5s" in str(exc) and time.monotonic() < deadline:
+                                time.sleep(0.5)  # a real UR refuses for 5 s after the stop
+                                continue
+                            raise RobotStopped(f"unlock refused: {exc}", device=self.url,
+                                               state=self.status().state.value,
+                                               request="unlock") from None
+                self._wait(lambda: self._stop_state(r) is None, deadline, "safety normal")
+                if r.getRobotMode() == ROBOT_MODE_POWER_OFF:
+                    dash.powerOn()
+                    self._wait(lambda: r.getRobotMode() == ROBOT_MODE_IDLE, deadline, "power on")
+                if r.getRobotMode() == ROBOT_MODE_IDLE:
+                    dash.brakeRelease()
+                    self._wait(lambda: r.getRobotMode() == ROBOT_MODE_RUNNING, deadline,
+                               "brake release")
+            except RuntimeError as exc:
+                raise RobotConnectionError(f"dashboard failed during unlock: {exc}",
+                                           device=self.url) from None
+            if self._ctl is None:
+                self._connect_control()
+            elif r.getRuntimeState() != 2:
+                self._restart_script()
+        log.info("robot %s recovered", self.name)
+
+    def _wait(self, cond, deadline: float, what: str) -> None:
+        while not cond():
+            if time.monotonic() > deadline:
+                raise DeviceTimeout(f"robot did not reach '{what}' in time", device=self.url)
+            time.sleep(0.01)
+
+    def __enter__(self) -> "UrRobot":
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+_LEAKED: list = []
+
+
+def _dispose_broken_io(io) -> None:
+    """Release an RTDEIOInterface whose socket the robot closed.
+
+    ur_rtde 1.6.5 keeps such an interface marked connected; its destructor then
+    sends a pause on the dead socket and the C++ exception aborts the process.
+    Reconnect it first (the link is back) so it disconnects cleanly; if that is
+    impossible, keep it alive for the life of the process instead of crashing.
+    """
+    try:
+        io.reconnect()
+        io.disconnect()
+        return
+    except RuntimeError as exc:
+        log.warning("RTDE IO interface could not be released (%s); keeping it", exc)
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(io))
+    _LEAKED.append(io)
+
+
+def profile_time_s(dist: float, v: float, a: float) -> float:
+    """Duration of a rest-to-rest trapezoidal move (distance, speed, acceleration in one unit)."""
+    if dist <= 0:
+        return 0.0
+    if dist <= v * v / a:
+        return 2.0 * math.sqrt(dist / a)
+    return dist / v + v / a
+
+
+def _check_range(what: str, v: float, hi: float) -> None:
+    if not (math.isfinite(v) and 0 < v <= hi):
+        raise MotionLimitError(f"{what} must be in (0, {hi:g}], got {v!r}")
+
+
+def _check_pin(pin) -> int:
+    if isinstance(pin, bool) or not isinstance(pin, int) or not 0 <= pin < N_DIGITAL_OUT:
+        raise ConfigError(f"digital output pin must be an integer 0-{N_DIGITAL_OUT - 1}, "
+                          f"got {pin!r}")
+    return pin
+
+
+def _fmt_pose(p: Pose) -> str:
+    return (f"({p.x_mm:.2f}, {p.y_mm:.2f}, {p.z_mm:.2f} mm; "
+            f"{p.rx_rad:.4f}, {p.ry_rad:.4f}, {p.rz_rad:.4f} rad)")
+
+
+def _driver_options(options: dict) -> dict:
+    out = {}
+    for k, v in options.items():
+        if k in ("workspace_min_mm", "workspace_max_mm", "move_timeout_margin_s"):
+            out[k] = v
+        elif k not in _CONFIG_KEYS:
+            raise ConfigError(f"unknown robot option {k!r}")
+    return out
+
+
+def _ur_factory(url: DeviceUrl, name: str, **options) -> UrRobot:
+    if url.query:
+        raise ConfigError(f"ur:// takes no query options, got {sorted(url.query)} in {url.raw!r}")
+    return UrRobot(url.host, name=name, **_driver_options(options))
+
+
+_SIM_QUERY = {"noise_mm": float, "gain_error": float, "seed": int, "host": str,
+              "stream_hz": float, "pstop_unlock_delay_s": float}
+
+
+def _sim_factory(url: DeviceUrl, name: str, **options) -> UrRobot:
+    from mocks.ur_emulator import UrEmulatorProcess
+
+    if url.host not in ("ur", ""):
+        raise ConfigError(f"the simulated robot is sim://ur, got {url.raw!r}")
+    kw = {}
+    for k, v in url.query.items():
+        if k not in _SIM_QUERY:
+            raise ConfigError(f"unknown sim://ur option {k!r} (known: {', '.join(_SIM_QUERY)})")
+        try:
+            kw[k] = _SIM_QUERY[k](v)
+        except ValueError:
+            raise ConfigError(f"sim://ur option {k}={v!r} is not a valid {_SIM_QUERY[k].__name__}")
+    host = kw.pop("host", None)
+    emu = UrEmulatorProcess(host, **kw)
+    return _SimUrRobot(emu, name=name, **_driver_options(options))
+
+
+class _SimUrRobot(UrRobot):
+    """A :class:`UrRobot` that starts its private emulator on ``open()``."""
+
+    def __init__(self, emu, **kw):
+        self._emu_pending = emu
+        super().__init__("sim-pending", **kw)
+
+    def open(self) -> None:
+        if self.emulator is None and self._emu_pending is not None:
+            self._emu_pending.start()
+            self.emulator, self._emu_pending = self._emu_pending, None
+            self.host = self.emulator.host
+        super().open()
+
+    def close(self) -> None:
+        super().close()
+        self._emu_pending = None
+
+
+register("robot", "ur", _ur_factory)
+register("robot", "sim", _sim_factory)
