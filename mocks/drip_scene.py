@@ -49,7 +49,7 @@ COVER_MIN_PX = 150
 LIGHTING = {  # ambient level (fraction of full scale) reflected by the parts / conveyor
     "low": dict(ambient=0.03, backlight=1.00),
     "medium": dict(ambient=0.11, backlight=0.97),
-    "intense": dict(ambient=0.22, backlight=0.94),
+    "intense": dict(ambient=0.19, backlight=0.94),
 }
 BACKLIGHT_BGR = np.array([0.07, 0.11, 0.93], np.float32)  # 650 nm LED seen by a Bayer sensor
 BLUR_SIGMA_PX = 5.0       # diffusion of what lies beneath a part
@@ -234,7 +234,7 @@ def render_drip_scene(scene: DripScene) -> np.ndarray:
         acc[y0:y1, x0:x1] = (sub * (1 - fp) + bl * DIM_BELOW * fp) * T
         asub = amb[y0:y1, x0:x1]
         abl = cv2.GaussianBlur(asub, (0, 0), BLUR_SIGMA_PX)
-        refl = 0.45 * fp + 0.35 * (1.0 - T)  # walls reflect more (Fresnel at grazing angles)
+        refl = 0.40 * fp + 0.30 * (1.0 - T)  # walls reflect more (Fresnel at grazing angles)
         amb[y0:y1, x0:x1] = (asub * (1 - fp) + abl * 0.7 * fp) * T + refl
     L = LIGHTING[scene.lighting]
     yy, xx = np.mgrid[0:h:8, 0:w:8].astype(np.float32)
@@ -328,7 +328,7 @@ def random_drip_scene(rng: np.random.Generator, n_parts: int | None = None,
     scrap_bend_deg : when given, the first part gets this bend (a scrap part).
 
     Placement keeps every grasp point in the frame and rejects drops where a
-    chamber would be more than 45 % hidden by another part's chambers (a part
+    chamber would be more than 30 % hidden by another part's chambers (a part
     nobody could locate, in the paper's set-up as here).
     """
     if n_parts is None:
@@ -365,7 +365,7 @@ def random_drip_scene(rng: np.random.Generator, n_parts: int | None = None,
         ok = area > 0
         for om in cmasks:
             inter = (cm & om).sum()
-            if inter > 0.45 * area or inter > 0.45 * om.sum():
+            if inter > 0.3 * area or inter > 0.3 * om.sum():
                 ok = False
                 break
         # both chamber centres in the frame

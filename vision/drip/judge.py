@@ -1,0 +1,248 @@
+"""Layer judges for overlapping drip chambers (seed 000 Sec. 2.3, Eqs. 9-13).
+
+Physics: the backlight shines up through the parts; a translucent part
+scatters the light that enters it from below, so a part lying *under* another
+is seen through a diffuser: its edges there are blurred and dimmed, while the
+upper part's edges stay sharp.
+
+Two judges, both per overlapping pair:
+
+``"paper"``  the seed's model.  The overlap ROI of Eq. 9 around the Step 4
+    rectangle (H1 80 %, W1 95 %, H2 20 %, W2 5 %), Sobel edges in it,
+    Sharpness (Eq. 10), Entropy (Eq. 11), OverlapScore (Eq. 12), rule Eq. 13
+    (the higher score is upper).  Eq. 10 printed as ``100 - std`` would rank a
+    blurred ROI sharper (contrary to the paper's own Fig. 9); it is read here
+    as the standard deviation of the Sobel magnitude, clipped into [0, 100]
+    (higher = sharper).  Eq. 11 is printed without its minus sign; the
+    Shannon entropy (bits) is used.  alpha = 0.5, beta = 0.5 / 8 (both terms
+    in [0, 0.5]; the paper gives no values).
+``"intersection"``  ours.  It looks only where the two parts overlap: the
+    template edge points of part *i* that fall inside part *j*'s footprint are
+    compared with *i*'s own edges elsewhere (ratio of edge strength).  Under
+    *j* they are diffused (ratio ~0.2-0.4); on top of *j* they stay sharp
+    (ratio ~0.8-1).  Whichever part has its edges diffused in the overlap is
+    the lower one; when only one part has edges there, that one decides both.
+    Being a ratio of each part to itself, it does not depend on the lighting
+    level or the part's own contrast.  A second check catches a part covered
+    by something that was not matched (a part mostly outside the frame, a
+    bent tube end): a cluster of its own edge points diffused to below
+    ``self_ratio`` of its median makes it "lower".
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import cv2
+import numpy as np
+
+from vision.drip.locate import Match, Pyramid, transform
+from vision.drip.model import DripModel
+
+log = logging.getLogger(__name__)
+
+ROI_H1, ROI_W1, ROI_H2, ROI_W2 = 0.80, 0.95, 0.20, 0.05
+PAPER_ALPHA, PAPER_BETA = 0.5, 0.5 / 8.0
+JUDGES = ("intersection", "paper")
+
+
+# -- shared geometry ------------------------------------------------------------
+def footprint_poly(model: DripModel, m: Match) -> np.ndarray:
+    """The taught footprint (tube ends straight as taught) at the match's pose, image px."""
+    return transform(model.footprint.astype(np.float64) * m.extra.get("scale", 1.0), m.pose)
+
+
+def _poly_mask(poly: np.ndarray, x0: int, y0: int, w: int, h: int, grow_px: int = 0) -> np.ndarray:
+    mask = np.zeros((h, w), np.uint8)
+    cv2.fillPoly(mask, [np.round((poly - (x0, y0)) * 4).astype(np.int32)], 255, shift=2)
+    if grow_px > 0:
+        k = 2 * grow_px + 1
+        mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    elif grow_px < 0:
+        k = -2 * grow_px + 1
+        mask = cv2.erode(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    return mask
+
+
+def overlapping_pairs(model: DripModel, matches: list[Match], grow_px: int = 4,
+                      min_px: int = 60) -> list[tuple[int, int, int]]:
+    """Pairs (i, j, intersection px) whose footprints (grown by ``grow_px``) intersect."""
+    polys = [footprint_poly(model, m) for m in matches]
+    boxes = [(p.min(0) - grow_px, p.max(0) + grow_px) for p in polys]
+    out = []
+    for i in range(len(matches)):
+        for j in range(i + 1, len(matches)):
+            lo = np.maximum(boxes[i][0], boxes[j][0])
+            hi = np.minimum(boxes[i][1], boxes[j][1])
+            if np.any(hi <= lo):
+                continue
+            x0, y0 = int(lo[0]), int(lo[1])
+            w, h = int(hi[0] - x0) + 1, int(hi[1] - y0) + 1
+            a = _poly_mask(polys[i], x0, y0, w, h, grow_px)
+            b = _poly_mask(polys[j], x0, y0, w, h, grow_px)
+            n = int(cv2.countNonZero(cv2.bitwise_and(a, b)))
+            if n >= min_px:
+                out.append((i, j, n))
+    return out
+
+
+def _inside(poly: np.ndarray, pts: np.ndarray, margin_px: float) -> np.ndarray:
+    """Points inside ``poly`` by at least ``margin_px`` (signed distance test)."""
+    c = poly.astype(np.float32).reshape(-1, 1, 2)
+    return np.array([cv2.pointPolygonTest(c, (float(x), float(y)), True) >= margin_px
+                     for x, y in pts], bool)
+
+
+# -- ours: the intersection judge ----------------------------------------------------
+def judge_intersection(model: DripModel, matches: list[Match], min_points: int = 8,
+                       lower_ratio: float = 0.55, self_ratio: float = 0.42):
+    """Layer per match by the intersection judge.
+
+    Returns
+    -------
+    layers : list of "upper" | "lower"; scores : list of float in [0, 1]
+    (1 = certainly on top; 0.5 = undecided); details : list of dict.
+    """
+    n = len(matches)
+    polys = [footprint_poly(model, m) for m in matches]
+    pairs = overlapping_pairs(model, matches)
+    neighbours = {i: set() for i in range(n)}
+    for i, j, _ in pairs:
+        neighbours[i].add(j)
+        neighbours[j].add(i)
+    # per part: which of its points lie under each neighbour's footprint
+    base = []
+    under = {}
+    for i, m in enumerate(matches):
+        pts, crisp = m.extra["pts"], m.extra["crisp"]
+        valid = np.isfinite(crisp)
+        covered_any = np.zeros(len(pts), bool)
+        for j in neighbours[i]:
+            box_lo, box_hi = polys[j].min(0) - 2, polys[j].max(0) + 2
+            cand = valid & np.all((pts >= box_lo) & (pts <= box_hi), 1)
+            inside = np.zeros(len(pts), bool)
+            if cand.any():
+                inside[cand] = _inside(polys[j], pts[cand], 3.0)
+            under[(i, j)] = inside
+            near = np.zeros(len(pts), bool)
+            if cand.any():
+                near[cand] = _inside(polys[j], pts[cand], -8.0)
+            covered_any |= near
+        free = valid & ~covered_any
+        ref = crisp[free] if free.sum() >= 30 else crisp[valid]
+        base.append(float(np.median(ref)) if len(ref) else float("nan"))
+    lower = [False] * n
+    score = [1.0] * n
+    details = [dict(pairs=[], self_blur=False) for _ in range(n)]
+
+    def ratio(i, j):
+        sel = under[(i, j)]
+        if sel.sum() < min_points or not math.isfinite(base[i]) or base[i] <= 0:
+            return None
+        return float(np.median(matches[i].extra["crisp"][sel]) / base[i])
+
+    for i, j, npx in pairs:
+        ri, rj = ratio(i, j), ratio(j, i)
+        if ri is not None and rj is not None:
+            i_low = ri < rj
+            conf = abs(ri - rj) / max(ri + rj, 1e-6)
+        elif ri is not None:
+            i_low = ri < lower_ratio
+            conf = abs(ri - lower_ratio) / lower_ratio
+        elif rj is not None:
+            i_low = not (rj < lower_ratio)
+            conf = abs(rj - lower_ratio) / lower_ratio
+        else:
+            details[i]["pairs"].append((j, None))
+            details[j]["pairs"].append((i, None))
+            continue
+        lo, hi = (i, j) if i_low else (j, i)
+        lower[lo] = True
+        s_hi = 0.5 + 0.5 * min(1.0, conf)
+        score[hi] = min(score[hi], s_hi)
+        score[lo] = min(score[lo], 1.0 - s_hi)
+        details[i]["pairs"].append((j, "lower" if i_low else "upper", ri, rj))
+        details[j]["pairs"].append((i, "upper" if i_low else "lower", rj, ri))
+    # self check: diffused clusters of a part's own edges (covered by something unmatched)
+    for i, m in enumerate(matches):
+        if lower[i] or not math.isfinite(base[i]):
+            continue
+        blurred = _diffused_cluster(m.extra["pts"], m.extra["crisp"], base[i], self_ratio)
+        if blurred:
+            lower[i] = True
+            score[i] = min(score[i], 0.25)
+            details[i]["self_blur"] = True
+    return ["lower" if lw else "upper" for lw in lower], score, details
+
+
+def _diffused_cluster(pts, crisp, base, self_ratio, cell_px=28, min_pts=10, frac=0.7) -> bool:
+    valid = np.isfinite(crisp)
+    if valid.sum() < 50:
+        return False
+    p = pts[valid]
+    r = crisp[valid] / base
+    key = np.floor(p / cell_px).astype(np.int64)
+    k = key[:, 0] * 100003 + key[:, 1]
+    uniq, inv = np.unique(k, return_inverse=True)
+    tot = np.bincount(inv)
+    bad = np.bincount(inv, weights=(r < self_ratio).astype(float))
+    return bool(np.any((bad >= min_pts) & (bad >= frac * tot)))
+
+
+# -- the paper's judge ------------------------------------------------------------------
+def overlap_roi(m: Match) -> tuple:
+    """Eq. 9: the overlap ROI around the Step 4 rectangle, as a cv2 RotatedRect.
+
+    Length_ROI = Length' (1 + H2) / H1, Width_ROI = Width' (1 + W2) / W1, same centre
+    and angle (the Row/Column relations of Eq. 9 keep the centre fixed).  The
+    scale factor of Eq. 9 is already in the matched rectangle.
+    """
+    (cx, cy), (a, b), ang = m.rect
+    if a >= b:
+        L, W, ang_l = a, b, ang
+    else:
+        L, W, ang_l = b, a, ang + 90.0
+    return ((cx, cy), (L * (1 + ROI_H2) / ROI_H1, W * (1 + ROI_W2) / ROI_W1), ang_l)
+
+
+def entropy_bits(gray: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Shannon entropy (bits) of the 256-bin grey histogram (Eqs. 2, 11)."""
+    hist = cv2.calcHist([gray], [0], mask, [256], [0, 256]).ravel()
+    tot = hist.sum()
+    if tot <= 0:
+        return 0.0
+    p = hist[hist > 0] / tot
+    return float(-(p * np.log2(p)).sum())
+
+
+def paper_overlap_score(pyr: Pyramid, m: Match) -> tuple[float, float, float]:
+    """(OverlapScore, Sharpness, Entropy) of one part in its ROI (Eqs. 10-12)."""
+    roi = overlap_roi(m)
+    box = cv2.boxPoints(roi)
+    x0, y0 = np.floor(box.min(0)).astype(int)
+    x1, y1 = np.ceil(box.max(0)).astype(int) + 1
+    gray, (ox, oy) = pyr.patch(x0, y0, x1, y1)
+    if gray.size == 0:
+        return 0.0, 0.0, 0.0
+    mask = np.zeros(gray.shape, np.uint8)
+    cv2.fillPoly(mask, [np.round(box - (ox, oy)).astype(np.int32)], 255)
+    dx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
+    dy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+    sob = cv2.magnitude(dx, dy)[mask > 0]
+    sharp = float(min(100.0, sob.std())) if sob.size else 0.0
+    ent = entropy_bits(gray, mask)
+    return PAPER_ALPHA * sharp / 100.0 + PAPER_BETA * ent, sharp, ent
+
+
+def judge_paper(model: DripModel, matches: list[Match], pyr: Pyramid):
+    """Layer per match by the paper's rule (Eq. 13) on every overlapping pair."""
+    scores = [paper_overlap_score(pyr, m) for m in matches]
+    lower = [False] * len(matches)
+    for i, j, _ in overlapping_pairs(model, matches):
+        if scores[i][0] > scores[j][0]:
+            lower[j] = True
+        else:
+            lower[i] = True
+    return (["lower" if lw else "upper" for lw in lower], [s[0] for s in scores],
+            [dict(sharpness=s[1], entropy=s[2]) for s in scores])

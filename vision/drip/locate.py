@@ -1,0 +1,289 @@
+"""Locate drip chambers: Steps 1-4 of seed 000 Sec. 2.3.
+
+Step 1-2 pre-processing and connected components (:mod:`.preprocess`), Step 3
+template matching (:mod:`.match`), Step 4 correction by the minimum bounding
+rectangles of the matched contours, merged.  Coordinates in full-resolution
+image pixels, x right, y down, positive angle turns +x toward +y.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from vision.drip import match as M
+from vision.drip.model import (DripModel, LARGE_LOWER, LARGE_UPPER, SMALL_LOWER, SMALL_UPPER)
+from vision.drip.preprocess import (binarize, check_image, fill_holes, groups, image_flags,
+                                    to_gray)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Match:
+    """One located part (before the layer judge).
+
+    x, y : grasp point (centre of the large chamber), px.  angle_deg : axis from
+    the small chamber's centre to the large one's.  pose : (x, y, angle_deg) of
+    the template origin after the global match.  score : global match score
+    [0, 1].  bend_deg : turn of the small chamber relative to the large one.
+    small_xy : centre of the small chamber.  rect : Step 4 corrected rectangle
+    ((cx, cy), (length, width), angle_deg) as cv2.minAreaRect gives it.
+    chamber_scores : (small, large) local scores.  scrap : deformation beyond limit.
+    """
+
+    x: float
+    y: float
+    angle_deg: float
+    pose: tuple
+    score: float
+    bend_deg: float
+    small_xy: tuple
+    rect: tuple
+    chamber_scores: tuple
+    scrap: bool
+    group: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+def transform(pts: np.ndarray, pose) -> np.ndarray:
+    """Template px -> image px for pose (x, y, angle_deg)."""
+    c, s = M.rot(pose[2])
+    return np.stack([pose[0] + c * pts[:, 0] - s * pts[:, 1],
+                     pose[1] + s * pts[:, 0] + c * pts[:, 1]], 1)
+
+
+def chamber_polys(model: DripModel, pose) -> list[np.ndarray]:
+    return [transform(c.astype(np.float64), pose).astype(np.float32) for c in model.chambers]
+
+
+def chamber_overlap(model: DripModel, pa, pb) -> float:
+    """Overlap coefficient of two matches: intersection of their chamber regions
+    divided by the chamber area of one part (HALCON's max_overlap analogue)."""
+    A = chamber_polys(model, pa)
+    B = chamber_polys(model, pb)
+    area = sum(cv2.contourArea(a) for a in A)
+    inter = 0.0
+    for a in A:
+        for b in B:
+            r, _ = cv2.intersectConvexConvex(a, b)
+            inter += max(0.0, float(r))
+    return inter / max(area, 1e-6)
+
+
+class Pyramid:
+    """Grey images at full, 1/4 and 1/8 resolution (colour converted by Eq. 7 weights)."""
+
+    def __init__(self, image: np.ndarray, weights_rgb):
+        h, w = image.shape[:2]
+        self.image = image
+        self.weights = weights_rgb
+        small = cv2.resize(image, (w // 4, h // 4), interpolation=cv2.INTER_AREA)
+        self.g2 = to_gray(small, weights_rgb)
+        self.g3 = cv2.resize(self.g2, (w // 8, h // 8), interpolation=cv2.INTER_AREA)
+        self.shape = (h, w)
+
+    def patch(self, x0, y0, x1, y1) -> np.ndarray:
+        h, w = self.shape
+        x0, y0 = max(0, int(x0)), max(0, int(y0))
+        x1, y1 = min(w, int(x1)), min(h, int(y1))
+        return to_gray(self.image[y0:y1, x0:x1], self.weights), (x0, y0)
+
+
+def locate_drip(model: DripModel, image: np.ndarray):
+    """Find all parts (Steps 1-4).
+
+    Parameters
+    ----------
+    model : DripModel.  image : (H, W, 3) uint8 BGR (grey when the model was taught grey).
+
+    Returns
+    -------
+    matches : list of Match, best score first.
+    flags : list of str ("no_backlight", "saturated", "empty", ...).
+    pyr : the :class:`Pyramid` (reused by the layer judge).
+    """
+    image = check_image(image, expect_color=model.color)
+    P = model.params
+    pyr = Pyramid(image, model.weights_rgb)
+    flags = image_flags(pyr.g3)
+    if "no_backlight" in flags or "saturated" in flags:
+        return [], flags, pyr
+    L3 = model.levels[3]
+    mag3 = L3["mag"]
+    exy, eb = M.edge_pixels(pyr.g3, None, 0.25 * mag3, 0.5 * mag3)
+    mask3, _ = binarize(pyr.g3, open_px=3, close_px=3)
+    # parts whose interior matches the backlight (intense ambient light) still have
+    # dark walls: their closed edge outlines join the mask
+    em = np.zeros_like(mask3)
+    em[exy[:, 1], exy[:, 0]] = 255
+    em = cv2.morphologyEx(em, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    em = cv2.morphologyEx(em, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    mask3 = fill_holes(cv2.bitwise_or(mask3, em))
+    fg_frac = float(np.mean(mask3 > 0))
+    if fg_frac > 0.6:
+        flags.append("no_contrast")
+        return [], flags, pyr
+    grp, labels = groups(mask3, model.area_px / 64.0)
+    if not grp:
+        flags.append("empty")
+        return [], flags, pyr
+    n_max = {g.label: g.max_matches for g in grp}
+    fg = np.zeros_like(mask3)
+    for g in grp:
+        fg[labels == g.label] = 255
+    fg = cv2.dilate(fg, np.ones((5, 5), np.uint8))
+    keep = fg[exy[:, 1], exy[:, 0]] > 0
+    exy, eb = exy[keep], eb[keep]
+    acc, angles = M.hough_votes(exy, eb, L3["pts"], L3["dirs"], pyr.g3.shape,
+                                P["angle_step_coarse_deg"])
+    K3 = len(L3["pts"])
+    cands = M.peaks(acc, angles, min_votes=0.15 * K3, radius=3,
+                    max_n=2 * sum(n_max.values()) + 8)
+    L2 = model.levels[2]
+    ux2, uy2, _ = M.gradients(pyr.g2, 1.0, 0.2 * L2["mag"])
+    scored = []
+    for (x, y, a, v) in cands:
+        pose = np.array([2 * x + 0.5, 2 * y + 0.5, a])
+        cand = M.grid(pose, [-3, -1.5, 0, 1.5, 3], [-6, -3, 0, 3, 6])
+        sc = M.score_poses(ux2, uy2, L2["pts"][::2], L2["dirs"][::2], cand,
+                           greediness=P["greediness"], min_score=P["min_score"] * 0.8)
+        k = int(np.argmax(sc))
+        if sc[k] < 0.6 * P["min_score"]:
+            continue
+        best, bs, bscale = cand[k], -1.0, 1.0
+        for sc_ in (0.96, 1.0, 1.04):
+            b, s_ = M.hill_climb(ux2, uy2, L2["pts"], L2["dirs"], cand[k],
+                                 [([-0.75, 0, 0.75], [-1.5, 0, 1.5])], scale=sc_)
+            if s_ > bs:
+                best, bs, bscale = b, s_, sc_
+        best, s = M.hill_climb(ux2, uy2, L2["pts"], L2["dirs"], best,
+                               [([-0.4, 0, 0.4], [-0.7, 0, 0.7])], scale=bscale)
+        scored.append((s, best, bscale))
+    scored.sort(key=lambda t: -t[0])
+    accepted: list[tuple[float, np.ndarray, int, float]] = []
+    used = {}
+    for s, p2, scl in scored:
+        pose = np.array([p2[0] * 4 + 1.5, p2[1] * 4 + 1.5, p2[2]])
+        gx3 = int(np.clip(pose[0] / 8, 0, labels.shape[1] - 1))
+        gy3 = int(np.clip(pose[1] / 8, 0, labels.shape[0] - 1))
+        lab = int(labels[gy3, gx3])
+        if any(chamber_overlap(model, pose, q) > P["max_overlap"] for _, q, _, _ in accepted):
+            continue
+        if lab in n_max and used.get(lab, 0) >= n_max[lab]:
+            continue
+        used[lab] = used.get(lab, 0) + 1
+        accepted.append((s, pose, lab, scl))
+    matches = []
+    for s2, pose, lab, scl in accepted:
+        m = _refine_full(model, pyr, pose, lab, scl)
+        if m is not None and m.score >= P["min_score"]:
+            matches.append(m)
+    matches.sort(key=lambda m: -m.score)
+    return matches, flags, pyr
+
+
+def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
+                 scale: float = 1.0) -> Match | None:
+    P = model.params
+    L0 = model.levels[0]
+    pts, dirs, labels = L0["pts"], L0["dirs"], L0["labels"]
+    fp = transform(model.footprint.astype(np.float64) * scale, pose)
+    x0, y0 = fp.min(0) - 24
+    x1, y1 = fp.max(0) + 24
+    gray, (ox, oy) = pyr.patch(x0, y0, x1, y1)
+    if gray.shape[0] < 16 or gray.shape[1] < 16:
+        return None
+    ux, uy, mag = M.gradients(gray, 1.0, 0.2 * L0["mag"])
+    off = (ox, oy)
+    sel = np.arange(0, len(pts), 2)
+    best, s = M.hill_climb(ux, uy, pts[sel], dirs[sel], pose,
+                           [([-3, -1.5, 0, 1.5, 3], [-1.5, 0, 1.5])], offset=off, scale=scale)
+    for sc_ in (scale - 0.02, scale + 0.02, scale - 0.01, scale + 0.01):
+        b, s_ = M.hill_climb(ux, uy, pts[sel], dirs[sel], best, [([-1, 0, 1], [-0.5, 0, 0.5])],
+                             offset=off, scale=sc_)
+        if s_ > s:
+            best, s, scale = b, s_, sc_
+    best, s = M.hill_climb(ux, uy, pts[sel], dirs[sel], best,
+                           [([-0.75, 0, 0.75], [-0.5, 0, 0.5])], offset=off, scale=scale)
+    c, si = M.rot(best[2])
+    R = np.array([[c, -si], [si, c]]) * scale
+    Ru = R / scale
+    # local part 1: the large chamber, rotating about the grasp point (bounded motion)
+    isl = (labels == LARGE_UPPER) | (labels == LARGE_LOWER)
+    pl = pts[isl] @ R.T
+    dl = dirs[isl] @ Ru.T
+    lp0 = np.array([best[0], best[1], 0.0])
+    lp, ls = M.hill_climb(ux, uy, pl, dl, lp0,
+                          [([-2, -1, 0, 1, 2], [-2, 0, 2]), ([-0.5, 0, 0.5], [-0.6, 0, 0.6])],
+                          offset=off)
+    lp = M.subpixel(ux, uy, pl, dl, lp, 0.5, 0.5, off)
+    lp[:2] = np.clip(lp[:2], lp0[:2] - 3, lp0[:2] + 3)
+    lp[2] = float(np.clip(lp[2], -3, 3))
+    ls = float(M.score_poses(ux, uy, pl, dl, lp[None], off)[0])
+    # local part 2: the small chamber, turning about the neck by up to max_bend_deg
+    iss = (labels == SMALL_UPPER) | (labels == SMALL_LOWER)
+    hinge_img = R @ model.hinge + best[:2]
+    ps = (pts[iss] - model.hinge) @ R.T
+    ds = dirs[iss] @ Ru.T
+    mb = P["max_bend_deg"]
+    sp0 = np.array([hinge_img[0], hinge_img[1], 0.0])
+    sp, ss = M.hill_climb(ux, uy, ps, ds, sp0,
+                          [([-2, 0, 2], np.arange(-mb, mb + 0.1, 1.5)),
+                           ([-1, 0, 1], [-0.75, 0, 0.75]), ([-0.5, 0, 0.5], [-0.4, 0, 0.4])],
+                          offset=off)
+    sp = M.subpixel(ux, uy, ps, ds, sp, 0.5, 0.5, off)
+    ss = float(M.score_poses(ux, uy, ps, ds, sp[None], off)[0])
+    cb, sb = M.rot(sp[2])
+    rel = R @ (model.small_c - model.hinge)
+    small_xy = sp[:2] + np.array([cb * rel[0] - sb * rel[1], sb * rel[0] + cb * rel[1]])
+    gx, gy = lp[0], lp[1]
+    ang = math.degrees(math.atan2(gy - small_xy[1], gx - small_xy[0]))
+    taught = math.degrees(math.atan2(-model.small_c[1], -model.small_c[0]))
+    ang = (ang - taught + 180.0) % 360.0 - 180.0   # the taught axis may differ from small->large line
+    # fused global-local score: chambers at their local poses, the rest at the global pose
+    rest = ~(isl | iss)
+    sr = float(M.score_poses(ux, uy, pts[rest], dirs[rest], best[None], off, scale=scale)[0])
+    n_l, n_s, n_r = int(isl.sum()), int(iss.sum()), int(rest.sum())
+    fused = (ls * n_l + ss * n_s + sr * n_r) / max(1, n_l + n_s + n_r)
+    bend = float(sp[2] - lp[2])
+    scrap = abs(bend) > P["scrap_bend_deg"] or min(ss, ls) < 0.3
+    # every template point at its fused pose, with the edge strength found there
+    # (max gradient magnitude within +-2 px along the edge normal): the layer judge
+    # compares these (sharp on top, diffused underneath)
+    img_pts = transform(pts.astype(np.float64) * scale, best)
+    img_dir = dirs.astype(np.float64) @ Ru.T
+    cl, sl_ = M.rot(lp[2])
+    img_pts[isl] = lp[:2] + (pl @ np.array([[cl, -sl_], [sl_, cl]]).T)
+    img_pts[iss] = sp[:2] + (ps @ np.array([[cb, -sb], [sb, cb]]).T)
+    crisp = _edge_strength(mag, img_pts, img_dir, off)
+    allp = transform(pts.astype(np.float64) * scale, best)
+    rects = [cv2.minAreaRect(allp[labels == k].astype(np.float32))
+             for k in np.unique(labels) if (labels == k).sum() >= 3]
+    merged = np.concatenate([cv2.boxPoints(r) for r in rects], 0)
+    rect = cv2.minAreaRect(merged.astype(np.float32))
+    return Match(x=float(gx), y=float(gy), angle_deg=float(ang), pose=tuple(map(float, best)),
+                 score=float(fused), bend_deg=bend,
+                 small_xy=(float(small_xy[0]), float(small_xy[1])), rect=rect,
+                 chamber_scores=(ss, ls), scrap=bool(scrap), group=group,
+                 extra={"scale": float(scale), "global_score": sr, "pts": img_pts,
+                        "crisp": crisp, "labels": labels})
+
+
+def _edge_strength(mag: np.ndarray, pts: np.ndarray, dirs: np.ndarray, off) -> np.ndarray:
+    """Max of ``mag`` within +-2 px along ``dirs`` at each point; NaN outside the patch."""
+    h, w = mag.shape
+    best = np.full(len(pts), -1.0, np.float32)
+    for t in (-2, -1, 0, 1, 2):
+        x = np.rint(pts[:, 0] + t * dirs[:, 0] - off[0]).astype(np.int64)
+        y = np.rint(pts[:, 1] + t * dirs[:, 1] - off[1]).astype(np.int64)
+        ok = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        v = np.full(len(pts), -1.0, np.float32)
+        v[ok] = mag[y[ok], x[ok]]
+        best = np.maximum(best, v)
+    best[best < 0] = np.nan
+    return best

@@ -1,0 +1,264 @@
+"""Shape matching of the drip template (seed 000, Sec. 2.3, Step 3).
+
+Self-contained engine (the corner matcher's package was not available when this
+was written): gradient-orientation cosine score over template edge points, as
+in HALCON's shape-based matching, with polarity (parts are always darker than
+the backlight).
+
+* Coarse search at 1/8 resolution by a generalised Hough transform over
+  (x, y, angle): each image edge votes for the poses whose template points of
+  matching orientation would sit on it; all 360 deg are searched.
+* Candidate scoring and refinement at 1/4 resolution with HALCON's greediness
+  pruning (score checked on point blocks, candidates that cannot reach
+  ``min_score`` dropped early).
+* Final refinement at full resolution on small patches: the global pose, then
+  the two chambers as local parts with bounded relative motion (the large
+  chamber may move +-3 px / +-3 deg; the small chamber turns about the neck by
+  up to ``max_bend_deg``), which is how the template tolerates the bend
+  between the chambers.
+
+Poses are (x, y, angle_deg) of the template origin (the grasp point) in image
+pixels; x right, y down, positive angle turns +x toward +y.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+N_BINS = 60  # orientation bins (6 deg), = coarse angle step
+
+
+def gradients(gray: np.ndarray, sigma: float = 1.0, mag_min: float = 4.0):
+    """Unit gradient directions and magnitude.
+
+    Returns ux, uy (H, W) float32 (zero where the magnitude < ``mag_min``) and mag.
+    """
+    g = cv2.GaussianBlur(gray, (0, 0), sigma) if sigma > 0 else gray
+    dx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    dy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    mag = cv2.magnitude(dx, dy)
+    inv = np.where(mag >= mag_min, 1.0 / np.maximum(mag, 1e-6), 0.0).astype(np.float32)
+    return dx * inv, dy * inv, mag
+
+
+def rot(deg):
+    a = np.radians(deg)
+    return np.cos(a), np.sin(a)
+
+
+def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min_score=0.0,
+                pivot=None, scale=1.0):
+    """Mean signed cosine between template and image gradient directions.
+
+    Parameters
+    ----------
+    ux, uy : unit gradient images (H, W) float32.
+    pts, dirs : (K, 2) template points (level px) and unit directions.
+    poses : (P, 3) x, y (level px, in the coordinates of the full image at this
+        level), angle_deg.  With ``pivot`` (2,) the rotation is about that
+        template point instead of the origin.
+    offset : (x0, y0) of the patch ``ux`` within the level image.
+    greediness, min_score : HALCON-style pruning on 4 blocks of points.
+    scale : isotropic scale of the template points.
+
+    Returns
+    -------
+    (P,) float32 scores (pruned candidates get their partial estimate, < min_score).
+    """
+    poses = np.asarray(poses, np.float64).reshape(-1, 3)
+    h, w = ux.shape
+    c, s = rot(poses[:, 2])
+    P = len(poses)
+    K = len(pts)
+    if pivot is not None:
+        base = (pts - np.asarray(pivot, np.float32)) * scale
+    else:
+        base = pts * scale if scale != 1.0 else pts
+    total = np.zeros(P, np.float64)
+    alive = np.arange(P)
+    blocks = np.array_split(np.arange(K), 4) if greediness > 0 and min_score > 0 else [np.arange(K)]
+    f = (1 - greediness * min_score) / (1 - min_score) if min_score < 1 else 1.0
+    done = 0
+    for blk in blocks:
+        if len(alive) == 0:
+            break
+        bx, by = base[blk, 0], base[blk, 1]
+        dxt, dyt = dirs[blk, 0], dirs[blk, 1]
+        ca, sa = c[alive][:, None], s[alive][:, None]
+        px = poses[alive, 0][:, None] - offset[0]
+        py = poses[alive, 1][:, None] - offset[1]
+        if pivot is not None:
+            px = px + pivot[0]
+            py = py + pivot[1]
+        X = px + ca * bx - sa * by
+        Y = py + sa * bx + ca * by
+        xi = np.rint(X).astype(np.int32)
+        yi = np.rint(Y).astype(np.int32)
+        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+        xi = np.clip(xi, 0, w - 1)
+        yi = np.clip(yi, 0, h - 1)
+        tx = ca * dxt - sa * dyt
+        ty = sa * dxt + ca * dyt
+        val = (ux[yi, xi] * tx + uy[yi, xi] * ty) * ok
+        total[alive] += val.sum(1)
+        done += len(blk)
+        if len(blocks) > 1 and done < K:
+            j = done / K
+            need = min(min_score - 1 + f * j, min_score * j)
+            keep = total[alive] / K >= need
+            alive = alive[keep]
+    out = (total / K).astype(np.float32)
+    mask = np.ones(P, bool)
+    mask[alive] = False
+    out[mask] = np.minimum(out[mask], min_score - 1e-3) if mask.any() else out[mask]
+    return np.maximum(out, 0.0)
+
+
+def grid(center, dxy, dth):
+    cx, cy, ct = center
+    dx = np.asarray(dxy, float)
+    g = np.array(np.meshgrid(cx + dx, cy + dx, ct + np.asarray(dth, float), indexing="ij"))
+    return g.reshape(3, -1).T
+
+
+def hill_climb(ux, uy, pts, dirs, pose, stages, offset=(0.0, 0.0), pivot=None, scale=1.0):
+    """Refine a pose over a sequence of (dxy list, dth list) grids; keep the best."""
+    best = np.asarray(pose, float)
+    best_s = float(score_poses(ux, uy, pts, dirs, best[None], offset, pivot=pivot,
+                               scale=scale)[0])
+    for dxy, dth in stages:
+        cand = grid(best, dxy, dth)
+        sc = score_poses(ux, uy, pts, dirs, cand, offset, pivot=pivot, scale=scale)
+        k = int(np.argmax(sc))
+        if sc[k] > best_s:
+            best, best_s = cand[k], float(sc[k])
+    return best, best_s
+
+
+def subpixel(ux, uy, pts, dirs, pose, step_xy, step_th, offset=(0.0, 0.0), pivot=None,
+             scale=1.0):
+    """Parabolic interpolation of the score along x, y and angle around ``pose``."""
+    pose = np.asarray(pose, float).copy()
+    deltas = (np.array([step_xy, 0, 0]), np.array([0, step_xy, 0]), np.array([0, 0, step_th]))
+    cand = np.array([pose] + [pose + d for d in deltas] + [pose - d for d in deltas])
+    sc = score_poses(ux, uy, pts, dirs, cand, offset, pivot=pivot, scale=scale).astype(float)
+    s0 = sc[0]
+    out = pose.copy()
+    for i, d in enumerate(deltas):
+        sp, sm = sc[1 + i], sc[4 + i]
+        den = sp - 2 * s0 + sm
+        if den < -1e-9:
+            t = 0.5 * (sm - sp) / den
+            if abs(t) <= 1.0:
+                out = out + t * d
+    return out
+
+
+def hough_votes(edge_xy, edge_bin, pts, dirs, shape, angle_step_deg):
+    """Generalised Hough accumulator over (angle, y, x) at the level of ``edge_xy``.
+
+    Parameters
+    ----------
+    edge_xy : (I, 2) int image edge pixels; edge_bin : (I,) orientation bin 0..N_BINS-1.
+    pts, dirs : template points and unit directions at this level.
+    shape : (H, W) of the level image.  angle_step_deg : must equal 360/N_BINS.
+
+    Returns
+    -------
+    acc (T, H, W) float32 vote counts, angles_deg (T,).
+    """
+    T = int(round(360.0 / angle_step_deg))
+    h, w = shape
+    tb = (np.floor((np.degrees(np.arctan2(dirs[:, 1], dirs[:, 0])) % 360) / (360 / N_BINS))
+          .astype(np.int64) % N_BINS)
+    # each template point also answers the two neighbouring bins (quantisation tolerance)
+    tb = np.concatenate([tb, (tb + 1) % N_BINS, (tb - 1) % N_BINS])
+    pts = np.concatenate([pts, pts, pts])
+    order = np.argsort(tb, kind="stable")
+    counts = np.bincount(tb, minlength=N_BINS)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    angles = np.arange(T) * angle_step_deg
+    c, s = np.cos(np.radians(angles)), np.sin(np.radians(angles))
+    rx = c[:, None] * pts[None, :, 0] - s[:, None] * pts[None, :, 1]  # (T, K)
+    ry = s[:, None] * pts[None, :, 0] + c[:, None] * pts[None, :, 1]
+    I = len(edge_xy)
+    acc = np.zeros(T * h * w, np.float32)
+    if I == 0:
+        return acc.reshape(T, h, w), angles
+    tt = np.arange(T)
+    shift = np.rint(angles / (360 / N_BINS)).astype(np.int64)
+    nb = (edge_bin[:, None] - shift[None, :]) % N_BINS        # (I, T)
+    cnt = counts[nb].ravel()
+    tot = int(cnt.sum())
+    if tot == 0:
+        return acc.reshape(T, h, w), angles
+    rep = np.repeat(np.arange(I * T), cnt)
+    first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+    within = np.arange(tot) - first
+    k = order[np.repeat(starts[nb].ravel(), cnt) + within]
+    ii = rep // T
+    ti = rep % T
+    vx = np.rint(edge_xy[ii, 0] - rx[ti, k]).astype(np.int64)
+    vy = np.rint(edge_xy[ii, 1] - ry[ti, k]).astype(np.int64)
+    ok = (vx >= 0) & (vx < w) & (vy >= 0) & (vy < h)
+    idx = (ti[ok] * h + vy[ok]) * w + vx[ok]
+    acc += np.bincount(idx, minlength=T * h * w).astype(np.float32)
+    del tt
+    return acc.reshape(T, h, w), angles
+
+
+def edge_pixels(gray: np.ndarray, mask: np.ndarray | None, lo: float, hi: float):
+    """Canny edge pixels (x, y) and their orientation bins."""
+    gs = cv2.GaussianBlur(gray, (0, 0), 1.0)
+    dx = cv2.Sobel(gs, cv2.CV_16S, 1, 0, ksize=3)
+    dy = cv2.Sobel(gs, cv2.CV_16S, 0, 1, ksize=3)
+    e = cv2.Canny(dx, dy, lo, hi, L2gradient=True)
+    if mask is not None:
+        e &= mask
+    ys, xs = np.nonzero(e)
+    ang = np.degrees(np.arctan2(dy[ys, xs].astype(np.float32), dx[ys, xs].astype(np.float32))) % 360
+    b = (np.floor(ang / (360 / N_BINS)).astype(np.int64)) % N_BINS
+    return np.stack([xs, ys], 1), b
+
+
+def peaks(acc: np.ndarray, angles: np.ndarray, min_votes: float, radius: int, max_n: int):
+    """Local maxima of the accumulator: list of (x, y, angle_deg, votes), best first."""
+    a = acc.copy()
+    a[1:] += 0.5 * acc[:-1]
+    a[:-1] += 0.5 * acc[1:]
+    a[0] += 0.5 * acc[-1]
+    a[-1] += 0.5 * acc[0]
+    T, h, w = a.shape
+    sm = cv2.GaussianBlur(a.reshape(T * h, w), (0, 0), 0.8).reshape(T, h, w)
+    best_t = np.argmax(sm, 0)
+    best = np.take_along_axis(sm, best_t[None], 0)[0]
+    k = 2 * radius + 1
+    dil = cv2.dilate(best, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    ys, xs = np.nonzero((best >= dil) & (best >= min_votes))
+    v = best[ys, xs]
+    order = np.argsort(-v)[:max_n]
+    out = []
+    for j in order:
+        y, x = ys[j], xs[j]
+        t = best_t[y, x]
+        # parabolic angle interpolation across neighbouring slices
+        vm, v0, vp = sm[(t - 1) % T, y, x], sm[t, y, x], sm[(t + 1) % T, y, x]
+        den = vm - 2 * v0 + vp
+        dt = 0.5 * (vm - vp) / den if den < 0 else 0.0
+        step = angles[1] - angles[0] if len(angles) > 1 else 360.0
+        out.append((float(x), float(y), float(angles[t] + dt * step), float(v[j])))
+        # the best pose turned by at least 60 deg at the same place (e.g. the part
+        # matched backwards wins the vote but loses the fine score)
+        col = sm[:, y, x]
+        far = np.abs((np.arange(T) - t + T / 2) % T - T / 2) * step >= 60
+        if far.any():
+            t2 = int(np.argmax(np.where(far, col, -1)))
+            if col[t2] >= min_votes:
+                out.append((float(x), float(y), float(angles[t2]), float(col[t2])))
+    return out
