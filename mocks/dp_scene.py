@@ -447,3 +447,23 @@ def random_dp_scene(rng: np.random.Generator, difficulty: str = "easy", positive
 def target_only(scene: DpScene) -> DpScene:
     """The same module without the plate (what a camera sees when locating the BLM)."""
     return dataclasses.replace(scene, plate=None)
+
+
+def teaching_dp_scene(rng: np.random.Generator, difficulty: str = "easy", **kw) -> DpScene:
+    """A positive scene fit for teaching the plate template: no film edge runs within
+    16 px of the plate's two edges near its corner (an operator picks such a view),
+    so the taught edges are the plate's own."""
+    for _ in range(200):
+        sc = random_dp_scene(rng, difficulty, positive=True, **kw)
+        p = sc.plate
+        a = math.radians(p.angle_deg)
+        c, s = math.cos(a), math.sin(a)
+        ok = True
+        for f in sc.films:
+            du = c * (f.pose.x_px - p.x_px) + s * (f.pose.y_px - p.y_px)
+            dv = -s * (f.pose.x_px - p.x_px) + c * (f.pose.y_px - p.y_px)
+            if (abs(dv) < 16 and du < 450) or (abs(du) < 16 and dv < 450) or math.hypot(du, dv) < 40:
+                ok = False
+        if ok:
+            return sc
+    return sc

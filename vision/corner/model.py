@@ -119,7 +119,7 @@ class CornerModel:
         return lev
 
 
-def corner_rois(corner_xy, angle_deg: float = 0.0, arm_px: float = 400.0, margin_px: float = 10.0,
+def corner_rois(corner_xy, angle_deg: float = 0.0, arm_px: float = 400.0, margin_px: float = 4.0,
                 image_shape=None):
     """Default shape and surface ROIs for a corner whose interior quadrant spans the
     directions ``angle_deg`` and ``angle_deg + 90`` (x right, y down, positive angle
@@ -182,7 +182,7 @@ def _default_surface_roi(pts_rel: np.ndarray, dirs: np.ndarray, corner, shape):
 def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str = "ignore_global_polarity",
                  lambda_: float = 0.5, tau_score: float = 0.8, tau_grad: float = 0.98,
                  min_contrast: float | None = None, canny_low: float | None = None,
-                 canny_high: float | None = None, smooth_sigma: float = 1.0,
+                 canny_high: float | None = None, smooth_sigma: float = 1.5,
                  min_component_px: int = 30, noise_floor: float = 1.5,
                  max_points: int = 1500) -> CornerModel:
     """Teach a corner model from one training image.
@@ -261,7 +261,7 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
     xs, ys = xs + x0, ys + y0
     m = mag[ys, xs]
     if min_contrast is None:
-        min_contrast = max(3.0, 2.0 * noise_mag, 0.25 * float(np.median(m)))
+        min_contrast = 3.0
     keep = m >= min_contrast
     xs, ys, m = xs[keep], ys[keep], m[keep]
     if len(xs) > max_points:

@@ -86,13 +86,28 @@ def solve_gz(top_mag2: np.ndarray, tau_grad: float, gz_min: float) -> float:
     return max(hi, gz_min)
 
 
-def surface_score(std: float, top_mag2: np.ndarray, std_t: float, gz: float,
-                  tau_score: float, tau_grad: float) -> tuple[float, float, float]:
-    """(S, T_global, T_local): S = mean of the two scores relative to their taught values, in [0, 1].
+ROUGH_FACTOR = 3.0  # a surface this many times rougher than the taught one scores 0
 
-    The taught surface (or a flatter one) gives S = 1; a textured one tends to 0.
+
+def _rescale(t: float, t_taught: float, t_rough: float) -> float:
+    return float(np.clip((t - t_rough) / (t_taught - t_rough), 0.0, 1.0))
+
+
+def surface_score(std: float, top_mag2: np.ndarray, std_t: float, gz: float,
+                  tau_score: float, tau_grad: float,
+                  rough_factor: float = ROUGH_FACTOR) -> tuple[float, float, float]:
+    """(S, T_global, T_local), S in [0, 1].
+
+    Each raw score is rescaled linearly so that the taught surface (or a flatter
+    one) gives 1 and a surface ``rough_factor`` times rougher (std, resp.
+    gradient magnitudes) gives 0; S is their mean.  The raw scores are too
+    compressed to threshold directly (with tau_grad = 0.98, T_local only falls
+    to ~0.93 when the gradients double).
     """
     tg = t_global(std, std_t, tau_score)
     tl = t_local(top_mag2, gz)
-    s = 0.5 * (min(1.0, tg / tau_score) + min(1.0, tl / tau_grad))
+    tg_rough = t_global(rough_factor * std_t, std_t, tau_score)
+    taught_mag2 = (gz * gz) * (1.0 / (tau_grad * tau_grad) - 1.0)  # |g| giving tau_grad
+    tl_rough = t_local(np.array([taught_mag2 * rough_factor ** 2]), gz)
+    s = 0.5 * (_rescale(tg, tau_score, tg_rough) + _rescale(tl, tau_grad, tl_rough))
     return s, tg, tl

@@ -1,0 +1,117 @@
+"""``cellctl vision teach-corner`` and ``cellctl vision find-corner``.
+
+Image files are read here (cv2.imread, colour kept as BGR and converted by
+the matcher's documented rule); vision/ itself does no file I/O.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+
+import cv2
+import numpy as np
+
+from controller.cli.common import floats, print_json
+from controller.errors import CellError, ImageError
+
+log = logging.getLogger(__name__)
+
+
+def _read(path: str) -> np.ndarray:
+    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ImageError(f"{path}: cannot read the image (missing, empty or corrupt file)")
+    return img
+
+
+def register(sub) -> None:
+    from vision.corner import DEFAULT_MIN_SCORE, POLARITIES
+    p = sub.add_parser("teach-corner", help="teach a DP corner model from one training image")
+    p.add_argument("image", metavar="IMAGE")
+    p.add_argument("--corner", required=True, metavar="X,Y",
+                   help="the corner (reference point), pixels, x right, y down")
+    p.add_argument("--shape-roi", required=True, metavar="X0,Y0,X1,Y1",
+                   help="region of the corner's edges (x1, y1 exclusive)")
+    p.add_argument("--surface-roi", metavar="X0,Y0,X1,Y1",
+                   help="the plate's texture-less interior near the corner (default: derived)")
+    p.add_argument("--polarity", choices=POLARITIES, default="ignore_global_polarity")
+    p.add_argument("--lambda", dest="lambda_", type=float, default=0.5,
+                   help="shape weight in U = lambda F + (1 - lambda) S (default 0.5)")
+    p.add_argument("-o", "--output", required=True, metavar="MODEL")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_teach)
+
+    p = sub.add_parser("find-corner", help="find a taught corner in images")
+    p.add_argument("model", metavar="MODEL")
+    p.add_argument("images", metavar="IMAGE", nargs="+")
+    p.add_argument("--angle-range", default="-10,10", metavar="A0,A1",
+                   help="degrees, x right, y down, positive turns +x toward +y (default -10,10; "
+                        "-180,180 = full circle)")
+    p.add_argument("--min-score", type=float, default=None,
+                   help=f"hybrid score threshold in [0, 1] (default {DEFAULT_MIN_SCORE}, the documented "
+                        "operating point; 0 always reports the best candidate)")
+    p.add_argument("--max-matches", type=int, default=1)
+    p.add_argument("--json", action="store_true", help="one JSON object per image per line")
+    p.set_defaults(func=_find)
+
+
+def _teach(args) -> int:
+    from vision.corner import teach_corner
+    from vision.model_io import save_corner_model
+    img = _read(args.image)
+    corner = floats(args.corner, 2, "--corner")
+    shape_roi = floats(args.shape_roi, 4, "--shape-roi")
+    surface_roi = floats(args.surface_roi, 4, "--surface-roi") if args.surface_roi else None
+    model = teach_corner(img, corner, shape_roi, surface_roi, polarity=args.polarity,
+                         lambda_=args.lambda_)
+    save_corner_model(args.output, model)
+    info = {"model": args.output, "points": int(len(model.points_xy)),
+            "radius_px": round(model.radius_px, 1),
+            "surface_roi": [round(float(v) + c, 1) for v, c in zip(model.surface_rect, corner * 2)]}
+    if args.json:
+        print_json(info)
+    else:
+        print(f"taught {info['points']} edge points (radius {info['radius_px']} px) -> {args.output}")
+    return 0
+
+
+def _find(args) -> int:
+    from vision.corner import DEFAULT_MIN_SCORE, find_corners
+    from vision.model_io import load_corner_model
+    model = load_corner_model(args.model)
+    a0, a1 = floats(args.angle_range, 2, "--angle-range")
+    min_score = DEFAULT_MIN_SCORE if args.min_score is None else args.min_score
+    failed = 0
+    for path in args.images:
+        rec = {"image": path, "found": False, "x": None, "y": None, "angle_deg": None,
+               "score": None, "ms": None}
+        try:
+            img = _read(path)
+            t0 = time.perf_counter()
+            matches = find_corners(model, img, angle_range_deg=(a0, a1), min_score=min_score,
+                                   max_matches=max(1, args.max_matches))
+            ms = (time.perf_counter() - t0) * 1000.0
+            if matches:
+                m = matches[0]
+                rec.update(found=True, x=round(m.x, 3), y=round(m.y, 3),
+                           angle_deg=round(m.angle_deg, 4), score=round(m.score, 4))
+                if args.max_matches > 1:
+                    rec["matches"] = [{"x": round(q.x, 3), "y": round(q.y, 3),
+                                       "angle_deg": round(q.angle_deg, 4), "score": round(q.score, 4)}
+                                      for q in matches]
+            rec["ms"] = round(ms, 2)
+        except CellError as exc:
+            failed += 1
+            rec["error"] = str(exc)
+        if args.json:
+            print_json(rec)
+        elif "error" in rec:
+            print(f"{path}: error: {rec['error']}", file=sys.stderr)
+        elif rec["found"]:
+            print(f"{path}: x={rec['x']:.2f} y={rec['y']:.2f} angle={rec['angle_deg']:.3f} deg "
+                  f"score={rec['score']:.3f} ({rec['ms']:.0f} ms)")
+        else:
+            print(f"{path}: not found ({rec['ms']:.0f} ms)")
+    return 1 if failed else 0

@@ -1,0 +1,132 @@
+"""Versioned model files (the one place in vision/ that touches files).
+
+A model file is a ``.npz`` (no pickle: loaded with ``allow_pickle=False``)
+holding the model's arrays plus ``__header__``: a UTF-8 JSON document with the
+format name, the model ``kind``, the format ``version``, the caller's ``meta``
+and a SHA-256 checksum over the arrays and the meta.  Loading a file of another
+format, kind or version, or a damaged/truncated one, raises
+:class:`~controller.errors.ModelError` naming the file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from controller.errors import ModelError
+
+FORMAT = "cellctl-model"
+VERSION = 1
+
+
+def _checksum(arrays: dict, meta: dict) -> str:
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(name.encode())
+        h.update(str(a.dtype).encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    h.update(json.dumps(meta, sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def save_model(path, kind: str, arrays: dict, meta: dict) -> None:
+    """Write a model file atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+    kind : str
+        Model kind, e.g. ``'corner'`` or ``'drip'``; checked on load.
+    arrays : dict of str -> ndarray
+        Numeric arrays (no object dtype).
+    meta : dict
+        JSON-serialisable parameters.
+    """
+    path = Path(path)
+    for k, a in arrays.items():
+        if k.startswith("__") or np.asarray(a).dtype == object:
+            raise ModelError(f"{path}: array {k!r} cannot be stored (reserved name or object dtype)")
+    header = {"format": FORMAT, "kind": kind, "version": VERSION, "meta": meta,
+              "checksum": _checksum(arrays, meta)}
+    buf = io.BytesIO()
+    np.savez(buf, __header__=np.frombuffer(json.dumps(header).encode("utf-8"), np.uint8),
+             **{k: np.asarray(v) for k, v in arrays.items()})
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(buf.getvalue())
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise ModelError(f"{path}: cannot write the model file: {exc.strerror or exc}") from None
+
+
+def load_model(path, kind: str) -> tuple[dict, dict]:
+    """Read and validate a model file; returns ``(arrays, meta)``.
+
+    Raises
+    ------
+    ModelError
+        Missing, unreadable, damaged or truncated file, another format, kind or version.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "__header__" not in z.files:
+                raise ModelError(f"{path}: not a cellctl model file (no header)")
+            header = json.loads(bytes(z["__header__"]).decode("utf-8"))
+            arrays = {k: z[k] for k in z.files if k != "__header__"}
+    except ModelError:
+        raise
+    except FileNotFoundError:
+        raise ModelError(f"{path}: model file not found") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError, UnicodeDecodeError) as exc:
+        raise ModelError(f"{path}: damaged or truncated model file ({type(exc).__name__}: {exc})") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise ModelError(f"{path}: not a cellctl model file")
+    if header.get("version") != VERSION:
+        raise ModelError(f"{path}: model format version {header.get('version')!r}, this cellctl reads "
+                         f"version {VERSION}; re-teach the model")
+    if header.get("kind") != kind:
+        raise ModelError(f"{path}: holds a {header.get('kind')!r} model, expected {kind!r}")
+    meta = header.get("meta")
+    if not isinstance(meta, dict) or header.get("checksum") != _checksum(arrays, meta):
+        raise ModelError(f"{path}: checksum mismatch, the model file is damaged")
+    return arrays, meta
+
+
+def save_corner_model(path, model) -> None:
+    """Save a :class:`vision.corner.CornerModel`."""
+    arrays = {"points_xy": model.points_xy, "dirs_xy": model.dirs_xy,
+              "surface_rect": model.surface_rect}
+    meta = {k: getattr(model, k) for k in (
+        "surface_std", "surface_gz", "surface_m", "polarity", "lambda_", "tau_score", "tau_grad",
+        "min_contrast", "smooth_sigma")}
+    meta["reference_xy"] = [float(v) for v in model.reference_xy]
+    meta["train_shape"] = [int(v) for v in model.train_shape]
+    save_model(path, "corner", arrays, meta)
+
+
+def load_corner_model(path):
+    """Load a :class:`vision.corner.CornerModel` (ModelError when the file is not a valid one)."""
+    from vision.corner.model import CornerModel
+    arrays, meta = load_model(path, "corner")
+    try:
+        return CornerModel(points_xy=arrays["points_xy"].astype(np.float32),
+                           dirs_xy=arrays["dirs_xy"].astype(np.float32),
+                           surface_rect=arrays["surface_rect"].astype(np.float32),
+                           surface_std=float(meta["surface_std"]), surface_gz=float(meta["surface_gz"]),
+                           surface_m=int(meta["surface_m"]), polarity=str(meta["polarity"]),
+                           lambda_=float(meta["lambda_"]), tau_score=float(meta["tau_score"]),
+                           tau_grad=float(meta["tau_grad"]), min_contrast=float(meta["min_contrast"]),
+                           smooth_sigma=float(meta["smooth_sigma"]),
+                           reference_xy=tuple(meta["reference_xy"]), train_shape=tuple(meta["train_shape"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(f"{path}: corner model is incomplete ({exc})") from None
