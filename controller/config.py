@@ -135,6 +135,12 @@ SCHEMA: dict[str, Any] = {
                                  doc="dwell after switching vacuum on/off"),
         "settle_s": Field("float", 0.0, min=0, max=10,
                           doc="dwell after an alignment move before grabbing"),
+        "search_angle_deg": Field("float", 5.0, min=0.1, max=180,
+                                  doc="corner search range +- about the taught angle"),
+        "min_score": Field("float", 0.5, min=0, max=1, doc="corner match score accepted"),
+        "inspection_follows_target": Field("bool", True,
+                                           doc="shift the inspection pose by the located "
+                                               "target's offset from nominal"),
         "products": Table({
             "name": Field("str", doc='e.g. "65-inch"'),
             "size_mm": Field("floats", length=2, doc="plate length x width"),
@@ -168,8 +174,11 @@ SCHEMA: dict[str, Any] = {
         "model": Field("str", "models/drip.npz", doc="drip template (relative to "
                                                     "cell.data_dir)"),
         "min_score": Field("float", 0.6, min=0, max=1, doc="match score accepted"),
-        "max_deformation": Field("float", 0.25, min=0, max=10,
-                                 doc="deformation above this is scrap (NG 104)"),
+        "judge": Field("str", "intersection", choices=("intersection", "paper"),
+                       doc="layer judge of vision.drip"),
+        "max_bend_deg": Field("float", 0.0, min=0, max=180,
+                              doc="a part bent more is scrap (NG 104 when only scrap); "
+                                  "0 = the model's own scrap limit"),
         "home_pose": Field("floats", [300.0, 450.0, 350.0, 180.0, 0.0, 0.0], length=6,
                            doc="park pose out of the drip camera's view"),
         "pick_approach_mm": Field("float", 60.0, min=0, max=1000),

@@ -25,8 +25,8 @@ HINT = "run `cellctl calibrate` (simulated cell: `cellctl calibrate --auto`)"
 
 
 def default_loader(path: Path) -> Any:
-    """H5's loader (``calib.calibration.load_calibration``), imported lazily."""
-    mod = importlib.import_module("calib.calibration")
+    """H5's loader (``calib.calibfile.load_calibration``), imported lazily."""
+    mod = importlib.import_module("calib.calibfile")
     return mod.load_calibration(path)
 
 

@@ -1,0 +1,268 @@
+"""Recipe 1: diffuser-plate assembly (seed 001, Sec. 3).
+
+Steps (sub-states of Execute)::
+
+    park -> locate_target -> pick -> to_inspection -> locate_plate
+    locate_plate --correct--> align --next--> locate_plate   (the alignment loop)
+    locate_plate --aligned--> place -> retreat -> done
+    locate_target --ng--> done                               (NG 100, nothing held)
+    locate_plate --ng--> return_part -> done                 (NG 101/102: plate back to the feed)
+
+*locate*: both cameras grab (in parallel) and find their corner; pixels go
+to the base frame through the calibration; the rigid fit of the product's
+corner coordinates gives the pose (``alignment.pose_from_corners``).  A
+corner not found, or two corners whose distance disagrees with the product's
+geometry by more than ``dp.max_fit_error_mm``, is NG 100 (target) / 101
+(plate).  *align*: the correction ``T_target * inv(T_plate)`` (rotation about
+the plate's centre, then translation) is composed onto the TCP pose and
+bounded by the per-move limit and the workspace (fault 7, never sent).
+The loop ends when the largest corner residual is within ``dp.tolerance_mm``
+and the angle within ``dp.tolerance_deg``; NG 102 when it grows (divergence:
+above ``divergence_factor`` x the previous plus the tolerance) or after
+``dp.max_iterations`` moves.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from controller.cell import alignment as al
+from controller.cell.models import ModelCache
+from controller.cell.motion import pose_from_config, pose_with_z
+from controller.cell.recipe import CycleContext, Recipe
+from controller.cell.runtime import CycleNg
+from controller.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+NG_TARGET, NG_PART, NG_NOT_CONVERGED = 100, 101, 102
+
+
+class DpRecipe(Recipe):
+    NAME = "dp"
+    NUMBER = 1
+    STEPS = ("park", "locate_target", "pick", "to_inspection", "locate_plate", "align",
+             "place", "retreat", "return_part", "done")
+    TRANSITIONS = [
+        {"trigger": "next", "source": "park", "dest": "locate_target"},
+        {"trigger": "next", "source": "locate_target", "dest": "pick"},
+        {"trigger": "ng", "source": "locate_target", "dest": "done"},
+        {"trigger": "next", "source": "pick", "dest": "to_inspection"},
+        {"trigger": "next", "source": "to_inspection", "dest": "locate_plate"},
+        {"trigger": "correct", "source": "locate_plate", "dest": "align"},
+        {"trigger": "aligned", "source": "locate_plate", "dest": "place"},
+        {"trigger": "ng", "source": "locate_plate", "dest": "return_part"},
+        {"trigger": "next", "source": "align", "dest": "locate_plate"},
+        {"trigger": "next", "source": "place", "dest": "retreat"},
+        {"trigger": "next", "source": "retreat", "dest": "done"},
+        {"trigger": "next", "source": "return_part", "dest": "done"},
+    ]
+
+    def __init__(self, models: ModelCache | None = None):
+        super().__init__()
+        self.models = models or ModelCache()
+
+    # -- products ----------------------------------------------------------------------------
+    def product_key(self, cfg: dict, product: int) -> str:
+        key = str(cfg["dp"]["product_default"]) if int(product) == 0 else str(int(product))
+        if key not in cfg["dp"]["products"]:
+            raise KeyError(product)
+        return key
+
+    def known_products(self, cfg: dict) -> list[str]:
+        return ["0"] + sorted(cfg["dp"]["products"])
+
+    def calibration_path(self, cfg: dict, product: str, store):
+        return store.path_for(cfg["dp"]["products"][product].get("calibration", ""))
+
+    def prepare(self, cfg: dict) -> None:
+        """Check every product: cameras configured, corner geometry, models load."""
+        if not cfg["dp"]["products"]:
+            raise ConfigError("no products configured", key="dp.products")
+        for key, pc in cfg["dp"]["products"].items():
+            if len(pc["cameras"]) < 2:
+                raise ConfigError("a product needs two cameras (two corners)",
+                                  key=f"dp.products.{key}.cameras")
+            for cam, cc in pc["cameras"].items():
+                if cam not in cfg["cameras"]:
+                    raise ConfigError(f"camera {cam!r} is not configured in [cameras]",
+                                      key=f"dp.products.{key}.cameras.{cam}")
+                for which in ("plate_model", "target_model"):
+                    self.models.corner(cfg, cc[which])
+
+    # -- helpers ---------------------------------------------------------------------------------
+    def _product(self, ctx: CycleContext) -> dict:
+        return ctx.cfg["dp"]["products"][ctx.product]
+
+    def _locate(self, ctx: CycleContext, which: str, step: str, iteration: int):
+        """Find ``which`` ("plate"/"target") corners in all cameras -> (pose, fit_err, base pts)."""
+        from vision.corner import find_corner
+        dp, pc = ctx.cfg["dp"], self._product(ctx)
+        cams = list(pc["cameras"])
+        a = float(dp["search_angle_deg"])
+        models = {c: self.models.corner(ctx.cfg, pc["cameras"][c][f"{which}_model"])
+                  for c in cams}
+
+        def find(name, frame):
+            return find_corner(models[name], frame.image, angle_range_deg=(-a, a),
+                               min_score=float(dp["min_score"]))
+
+        t0 = time.perf_counter()
+        res = ctx.cameras.grab_and(cams, find, ctx.token)
+        ms = (time.perf_counter() - t0) * 1000.0
+        ctx.outcome.vision_ms += ms
+        ctx.outcome.extra.setdefault("vision_ms_per_locate", []).append(round(ms, 2))
+        code = NG_PART if which == "plate" else NG_TARGET
+        base, local = [], []
+        for cam in cams:
+            frame, m = res[cam]
+            ctx.frames[cam] = frame
+            if m is None:
+                if ctx.recorder:
+                    ctx.recorder.detection(step, iteration, cam, float("nan"), float("nan"),
+                                           float("nan"), 0.0)
+                raise CycleNg(code, f"{which} corner not found by camera {cam}")
+            x_mm, y_mm = ctx.calibration.pixel_to_base(cam, m.x, m.y)
+            if ctx.recorder:
+                ctx.recorder.detection(step, iteration, cam, m.x, m.y, m.angle_deg, m.score,
+                                       x_mm, y_mm)
+            base.append((x_mm, y_mm))
+            local.append(pc["cameras"][cam][f"{which}_corner_mm"])
+        pose, err = al.pose_from_corners(local, base)
+        if err > float(dp["max_fit_error_mm"]):
+            raise CycleNg(code, f"{which} corners {2 * err:.2f} mm off the product geometry "
+                                f"(wrong product or a false match)")
+        return pose, err, np.asarray(base)
+
+    def _speeds(self, ctx):
+        dp = ctx.cfg["dp"]
+        return float(dp["speed_mm_s"]), float(dp["accel_mm_s2"]), float(dp["approach_speed_mm_s"])
+
+    # -- steps -------------------------------------------------------------------------------------
+    def do_park(self, ctx: CycleContext) -> str:
+        v, a, va = self._speeds(ctx)
+        home = pose_from_config(ctx.cfg["dp"]["home_pose"])
+        ctx.motion.transfer(home, home.z_mm, v, a, va, what="park")
+        ctx.state.update(iterations=0, history=[], holding=False)
+        return "next"
+
+    def do_locate_target(self, ctx: CycleContext) -> str:
+        target, err, base = self._locate(ctx, "target", "locate_target", 0)
+        ctx.state["target"] = target
+        ctx.outcome.extra["target_pose"] = [target.x_mm, target.y_mm, target.theta_deg]
+        return "next"
+
+    def do_pick(self, ctx: CycleContext) -> str:
+        dp = ctx.cfg["dp"]
+        v, a, va = self._speeds(ctx)
+        feed = pose_from_config(dp["feed_pose"])
+        above = pose_with_z(feed, feed.z_mm + float(dp["approach_mm"]))
+        ctx.motion.transfer(above, above.z_mm, v, a, va, what="to feed")
+        ctx.motion.move_l(feed, va, a, what="descend to plate")
+        ctx.motion.vacuum(True, float(dp["vacuum_settle_s"]))
+        ctx.state["holding"] = True
+        ctx.motion.move_l(above, va, a, what="lift plate")
+        return "next"
+
+    def _inspection_pose(self, ctx: CycleContext):
+        dp, pc = ctx.cfg["dp"], self._product(ctx)
+        insp = pose_from_config(pc["inspection_pose"] or dp["inspection_pose"])
+        if dp["inspection_follows_target"] and "target" in ctx.state:
+            nominal = al.PlanarPose(insp.x_mm, insp.y_mm, 0.0)
+            shifted = al.apply_correction(insp, al.correction(nominal, ctx.state["target"]))
+            ctx.motion.check_correction(insp, shifted, "target offset from nominal")
+            insp = shifted
+        return insp
+
+    def do_to_inspection(self, ctx: CycleContext) -> str:
+        v, a, va = self._speeds(ctx)
+        insp = self._inspection_pose(ctx)
+        ctx.motion.transfer(insp, insp.z_mm + float(ctx.cfg["dp"]["approach_mm"]), v, a, va,
+                            what="to inspection")
+        return "next"
+
+    def do_locate_plate(self, ctx: CycleContext) -> str:
+        dp = ctx.cfg["dp"]
+        pc = self._product(ctx)
+        it = ctx.state["iterations"]
+        plate, err, base = self._locate(ctx, "plate", "locate_plate", it)
+        corners = [c["plate_corner_mm"] for c in pc["cameras"].values()]
+        r = al.residual(plate, ctx.state["target"], corners)
+        ctx.state["plate"] = plate
+        hist = ctx.state["history"]
+        hist.append(r)
+        c = al.correction(plate, ctx.state["target"])
+        if ctx.recorder:
+            ctx.recorder.iteration(it, r.mm, r.deg, c.dx_mm, c.dy_mm, c.dtheta_deg)
+        o = ctx.outcome
+        o.iterations, o.residual_mm, o.residual_deg = it, r.mm, r.deg
+        o.x_mm, o.y_mm, o.theta_deg = plate.x_mm, plate.y_mm, plate.theta_deg
+        o.extra.setdefault("residuals", []).append([round(r.mm, 5), round(r.deg, 6)])
+        if r.mm <= float(dp["tolerance_mm"]) and r.deg <= float(dp["tolerance_deg"]):
+            return "aligned"
+        if len(hist) >= 2 and r.mm > float(dp["divergence_factor"]) * hist[-2].mm \
+                + float(dp["tolerance_mm"]):
+            raise CycleNg(NG_NOT_CONVERGED, f"alignment diverges: residual {hist[-2].mm:.3f} -> "
+                                            f"{r.mm:.3f} mm")
+        if it >= int(dp["max_iterations"]):
+            raise CycleNg(NG_NOT_CONVERGED, f"not within {dp['tolerance_mm']} mm / "
+                                            f"{dp['tolerance_deg']} deg after {it} moves "
+                                            f"(residual {r.mm:.3f} mm, {r.deg:.4f} deg)")
+        return "correct"
+
+    def do_align(self, ctx: CycleContext) -> str:
+        dp = ctx.cfg["dp"]
+        v, a, va = self._speeds(ctx)
+        c = al.correction(ctx.state["plate"], ctx.state["target"])
+        tcp = ctx.motion.tcp()
+        goal = al.apply_correction(tcp, c)
+        n = ctx.state["iterations"] + 1
+        ctx.motion.move_l(goal, va, a, correction_from=tcp, what=f"alignment move {n}")
+        ctx.state["iterations"] = n
+        ctx.token.sleep(float(dp["settle_s"]))
+        return "next"
+
+    def do_place(self, ctx: CycleContext) -> str:
+        dp = ctx.cfg["dp"]
+        v, a, va = self._speeds(ctx)
+        tcp = ctx.motion.tcp()
+        down = pose_with_z(tcp, tcp.z_mm - float(dp["place_drop_mm"]))
+        ctx.motion.move_l(down, va, a, what="place descend")
+        ctx.motion.vacuum(False, float(dp["vacuum_settle_s"]))
+        ctx.state["holding"] = False
+        ctx.motion.move_l(pose_with_z(down, down.z_mm + float(dp["approach_mm"])), va, a,
+                          what="retract")
+        return "next"
+
+    def do_retreat(self, ctx: CycleContext) -> str:
+        v, a, va = self._speeds(ctx)
+        home = pose_from_config(ctx.cfg["dp"]["home_pose"])
+        ctx.motion.transfer(home, home.z_mm, v, a, va, what="retreat")
+        return "next"
+
+    def do_return_part(self, ctx: CycleContext) -> str:
+        if ctx.state.get("holding"):
+            self.return_held_part(ctx)
+        else:
+            self.do_retreat(ctx)
+        return "next"
+
+    def return_held_part(self, ctx: CycleContext) -> None:
+        """NG or reset with a plate in the gripper: put it back on the feed, then park."""
+        dp = ctx.cfg["dp"]
+        v, a, va = self._speeds(ctx)
+        tcp = ctx.motion.tcp()
+        wmax_z = float(ctx.cfg["robot"]["workspace_max_mm"][2])
+        ctx.motion.move_l(pose_with_z(tcp, min(tcp.z_mm + float(dp["approach_mm"]), wmax_z)),
+                          va, a, what="lift held plate")
+        feed = pose_from_config(dp["feed_pose"])
+        above = pose_with_z(feed, feed.z_mm + float(dp["approach_mm"]))
+        ctx.motion.transfer(above, above.z_mm, v, a, va, what="return plate to feed")
+        ctx.motion.move_l(feed, va, a, what="lower plate on feed")
+        ctx.motion.vacuum(False, float(dp["vacuum_settle_s"]))
+        ctx.state["holding"] = False
+        ctx.motion.move_l(above, va, a, what="leave feed")
+        self.do_retreat(ctx)
