@@ -48,28 +48,35 @@ JUDGES = ("intersection", "paper")
 
 
 # -- shared geometry ------------------------------------------------------------
-def footprint_poly(model: DripModel, m: Match) -> np.ndarray:
-    """The taught footprint (tube ends straight as taught) at the match's pose, image px."""
-    return transform(model.footprint.astype(np.float64) * m.extra.get("scale", 1.0), m.pose)
+def footprint_polys(model: DripModel, m: Match) -> list[np.ndarray]:
+    """The part's outline pieces in image px: the body between the cut lines and
+    the four fitted tube segments (see :func:`vision.drip.locate._fit_tubes`)."""
+    polys = m.extra.get("fp_polys")
+    if polys:
+        return polys
+    return [transform(model.footprint.astype(np.float64) * m.extra.get("scale", 1.0), m.pose)]
 
 
-def _poly_mask(poly: np.ndarray, x0: int, y0: int, w: int, h: int, grow_px: int = 0) -> np.ndarray:
+def _polys_mask(polys, x0: int, y0: int, w: int, h: int, grow_px: int = 0) -> np.ndarray:
     mask = np.zeros((h, w), np.uint8)
-    cv2.fillPoly(mask, [np.round((poly - (x0, y0)) * 4).astype(np.int32)], 255, shift=2)
+    cv2.fillPoly(mask, [np.round((p - (x0, y0)) * 4).astype(np.int32) for p in polys], 255,
+                 shift=2)
     if grow_px > 0:
         k = 2 * grow_px + 1
         mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    elif grow_px < 0:
-        k = -2 * grow_px + 1
-        mask = cv2.erode(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
     return mask
 
 
-def overlapping_pairs(model: DripModel, matches: list[Match], grow_px: int = 4,
+def _bounds(polys):
+    allp = np.concatenate(polys, 0)
+    return allp.min(0), allp.max(0)
+
+
+def overlapping_pairs(model: DripModel, matches: list[Match], grow_px: int = 3,
                       min_px: int = 60) -> list[tuple[int, int, int]]:
     """Pairs (i, j, intersection px) whose footprints (grown by ``grow_px``) intersect."""
-    polys = [footprint_poly(model, m) for m in matches]
-    boxes = [(p.min(0) - grow_px, p.max(0) + grow_px) for p in polys]
+    polys = [footprint_polys(model, m) for m in matches]
+    boxes = [(lo - grow_px, hi + grow_px) for lo, hi in map(_bounds, polys)]
     out = []
     for i in range(len(matches)):
         for j in range(i + 1, len(matches)):
@@ -79,19 +86,25 @@ def overlapping_pairs(model: DripModel, matches: list[Match], grow_px: int = 4,
                 continue
             x0, y0 = int(lo[0]), int(lo[1])
             w, h = int(hi[0] - x0) + 1, int(hi[1] - y0) + 1
-            a = _poly_mask(polys[i], x0, y0, w, h, grow_px)
-            b = _poly_mask(polys[j], x0, y0, w, h, grow_px)
+            a = _polys_mask(polys[i], x0, y0, w, h, grow_px)
+            b = _polys_mask(polys[j], x0, y0, w, h, grow_px)
             n = int(cv2.countNonZero(cv2.bitwise_and(a, b)))
             if n >= min_px:
                 out.append((i, j, n))
     return out
 
 
-def _inside(poly: np.ndarray, pts: np.ndarray, margin_px: float) -> np.ndarray:
-    """Points inside ``poly`` by at least ``margin_px`` (signed distance test)."""
-    c = poly.astype(np.float32).reshape(-1, 1, 2)
-    return np.array([cv2.pointPolygonTest(c, (float(x), float(y)), True) >= margin_px
-                     for x, y in pts], bool)
+def _inside(polys, pts: np.ndarray, margin_px: float) -> np.ndarray:
+    """Points inside any of ``polys`` by at least ``margin_px`` (signed distance)."""
+    out = np.zeros(len(pts), bool)
+    for poly in polys:
+        c = poly.astype(np.float32).reshape(-1, 1, 2)
+        lo, hi = poly.min(0) - abs(margin_px) - 1, poly.max(0) + abs(margin_px) + 1
+        cand = np.nonzero(~out & np.all((pts >= lo) & (pts <= hi), 1))[0]
+        for k in cand:
+            if cv2.pointPolygonTest(c, (float(pts[k, 0]), float(pts[k, 1])), True) >= margin_px:
+                out[k] = True
+    return out
 
 
 # -- ours: the intersection judge ----------------------------------------------------
@@ -105,42 +118,45 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
     (1 = certainly on top; 0.5 = undecided); details : list of dict.
     """
     n = len(matches)
-    polys = [footprint_poly(model, m) for m in matches]
+    polys = [footprint_polys(model, m) for m in matches]
     pairs = overlapping_pairs(model, matches)
     neighbours = {i: set() for i in range(n)}
     for i, j, _ in pairs:
         neighbours[i].add(j)
         neighbours[j].add(i)
-    # per part: which of its points lie under each neighbour's footprint
+    # per part: which of its points lie under each neighbour's footprint; the
+    # reference edge strength is the part's own, away from every neighbour,
+    # separately for the body and the (thinner-walled) tube ends
     base = []
     under = {}
     for i, m in enumerate(matches):
         pts, crisp = m.extra["pts"], m.extra["crisp"]
+        tube = m.extra.get("is_tube", np.zeros(len(pts), bool))
         valid = np.isfinite(crisp)
         covered_any = np.zeros(len(pts), bool)
         for j in neighbours[i]:
-            box_lo, box_hi = polys[j].min(0) - 2, polys[j].max(0) + 2
-            cand = valid & np.all((pts >= box_lo) & (pts <= box_hi), 1)
-            inside = np.zeros(len(pts), bool)
-            if cand.any():
-                inside[cand] = _inside(polys[j], pts[cand], 3.0)
-            under[(i, j)] = inside
-            near = np.zeros(len(pts), bool)
-            if cand.any():
-                near[cand] = _inside(polys[j], pts[cand], -8.0)
-            covered_any |= near
+            under[(i, j)] = valid & _inside(polys[j], pts, 3.0)
+            covered_any |= _inside(polys[j], pts, -8.0)
         free = valid & ~covered_any
-        ref = crisp[free] if free.sum() >= 30 else crisp[valid]
-        base.append(float(np.median(ref)) if len(ref) else float("nan"))
+        ref = np.full(len(pts), np.nan)
+        for grp in (~tube, tube):
+            r = crisp[free & grp]
+            if len(r) < 15:
+                r = crisp[valid & grp]
+            if len(r) < 15:
+                r = crisp[valid]
+            if len(r):
+                ref[grp] = float(np.median(r))
+        base.append(ref)
     lower = [False] * n
     score = [1.0] * n
     details = [dict(pairs=[], self_blur=False) for _ in range(n)]
 
     def ratio(i, j):
-        sel = under[(i, j)]
-        if sel.sum() < min_points or not math.isfinite(base[i]) or base[i] <= 0:
+        sel = under[(i, j)] & np.isfinite(base[i]) & (base[i] > 0)
+        if sel.sum() < min_points:
             return None
-        return float(np.median(matches[i].extra["crisp"][sel]) / base[i])
+        return float(np.median(matches[i].extra["crisp"][sel] / base[i][sel]))
 
     for i, j, npx in pairs:
         ri, rj = ratio(i, j), ratio(j, i)
@@ -166,7 +182,7 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
         details[j]["pairs"].append((i, "upper" if i_low else "lower", rj, ri))
     # self check: diffused clusters of a part's own edges (covered by something unmatched)
     for i, m in enumerate(matches):
-        if lower[i] or not math.isfinite(base[i]):
+        if lower[i]:
             continue
         blurred = _diffused_cluster(m.extra["pts"], m.extra["crisp"], base[i], self_ratio)
         if blurred:
@@ -177,11 +193,11 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
 
 
 def _diffused_cluster(pts, crisp, base, self_ratio, cell_px=28, min_pts=10, frac=0.7) -> bool:
-    valid = np.isfinite(crisp)
+    valid = np.isfinite(crisp) & np.isfinite(base) & (base > 0)
     if valid.sum() < 50:
         return False
     p = pts[valid]
-    r = crisp[valid] / base
+    r = crisp[valid] / base[valid]
     key = np.floor(p / cell_px).astype(np.int64)
     k = key[:, 0] * 100003 + key[:, 1]
     uniq, inv = np.unique(k, return_inverse=True)

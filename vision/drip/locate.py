@@ -261,6 +261,12 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     img_pts[isl] = lp[:2] + (pl @ np.array([[cl, -sl_], [sl_, cl]]).T)
     img_pts[iss] = sp[:2] + (ps @ np.array([[cb, -sb], [sb, cb]]).T)
     crisp = _edge_strength(mag, img_pts, img_dir, off)
+    Tl = lambda q: lp[:2] + (q @ R.T) @ np.array([[cl, -sl_], [sl_, cl]]).T  # noqa: E731
+    Ts = lambda q: sp[:2] + ((q - model.hinge) @ R.T) @ np.array([[cb, -sb], [sb, cb]]).T  # noqa: E731
+    Rl = np.array([[cl, -sl_], [sl_, cl]]) @ Ru
+    Rs = np.array([[cb, -sb], [sb, cb]]) @ Ru
+    t_pts, t_dir, t_crisp, polys, t_scores = _fit_tubes(model, ux, uy, mag, off, best, scale,
+                                                        Ts, Tl, Rs, Rl)
     allp = transform(pts.astype(np.float64) * scale, best)
     rects = [cv2.minAreaRect(allp[labels == k].astype(np.float32))
              for k in np.unique(labels) if (labels == k).sum() >= 3]
@@ -270,8 +276,71 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
                  score=float(fused), bend_deg=bend,
                  small_xy=(float(small_xy[0]), float(small_xy[1])), rect=rect,
                  chamber_scores=(ss, ls), scrap=bool(scrap), group=group,
-                 extra={"scale": float(scale), "global_score": sr, "pts": img_pts,
-                        "crisp": crisp, "labels": labels})
+                 extra={"scale": float(scale), "global_score": sr,
+                        "pts": np.concatenate([img_pts, t_pts]),
+                        "crisp": np.concatenate([crisp, t_crisp]),
+                        "is_tube": np.r_[np.zeros(len(img_pts), bool), np.ones(len(t_pts), bool)],
+                        "labels": labels, "fp_polys": polys, "tube_scores": t_scores})
+
+
+def _rot_about(q: np.ndarray, piv: np.ndarray, deg: float) -> np.ndarray:
+    c, s = M.rot(deg)
+    d = q - piv
+    return piv + np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], 1)
+
+
+def _fit_tubes(model, ux, uy, mag, off, pose, scale, Ts, Tl, Rs, Rl, max_deg=36.0):
+    """Fit each tube end as a two-segment chain hinged at the cut line and at its middle.
+
+    Returns the tube edge points (image px), their directions and edge strengths,
+    the part's outline pieces [body, seg 0..3] in image px, and the segment scores.
+    """
+    tb = model.tubes
+    tp, td, seg, piv = tb["pts"].astype(np.float64), tb["dirs"].astype(np.float64), tb["seg"], \
+        tb["pivots"]
+    out_p = np.zeros_like(tp)
+    out_d = np.zeros_like(td)
+    polys = [transform(tb["polys"][0].astype(np.float64) * scale, pose)]
+    seg_polys = [None] * 4
+    scores = [0.0] * 4
+    grid1 = np.arange(-max_deg, max_deg + 0.1, 3.0)
+    for side, (T, Rm) in ((0, (Ts, Rs)), (1, (Tl, Rl))):
+        s_root, s_tip = 2 * side, 2 * side + 1
+        root = T(piv[2 * side][None])[0]
+        mid = T(piv[2 * side + 1][None])[0]
+        r_sel, t_sel = seg == s_root, seg == s_tip
+        pr, pt = T(tp[r_sel]), T(tp[t_sel])
+        dr, dt = td[r_sel] @ Rm.T, td[t_sel] @ Rm.T
+        b1 = 0.0
+        if r_sel.sum() >= 5:
+            cand = np.array([[root[0], root[1], a] for a in grid1])
+            sc = M.score_poses(ux, uy, (pr - root).astype(np.float32), dr.astype(np.float32),
+                               cand, off)
+            k = int(np.argmax(sc))
+            b1, scores[s_root] = float(grid1[k]), float(sc[k])
+        mid1 = _rot_about(mid[None], root, b1)[0]
+        pt1 = _rot_about(pt, root, b1)
+        c1, s1 = M.rot(b1)
+        R1 = np.array([[c1, -s1], [s1, c1]])
+        dt1 = dt @ R1.T
+        b2 = 0.0
+        if t_sel.sum() >= 5:
+            cand = np.array([[mid1[0], mid1[1], a] for a in grid1])
+            sc = M.score_poses(ux, uy, (pt1 - mid1).astype(np.float32), dt1.astype(np.float32),
+                               cand, off)
+            k = int(np.argmax(sc))
+            b2, scores[s_tip] = float(grid1[k]), float(sc[k])
+        out_p[r_sel] = _rot_about(pr, root, b1)
+        out_d[r_sel] = dr @ R1.T
+        out_p[t_sel] = _rot_about(pt1, mid1, b2)
+        c2, s2 = M.rot(b2)
+        out_d[t_sel] = dt1 @ np.array([[c2, -s2], [s2, c2]]).T
+        seg_polys[s_root] = _rot_about(T(tb["polys"][1 + s_root].astype(np.float64)), root, b1)
+        seg_polys[s_tip] = _rot_about(_rot_about(T(tb["polys"][1 + s_tip].astype(np.float64)),
+                                                 root, b1), mid1, b2)
+    polys += seg_polys
+    crisp = _edge_strength(mag, out_p, out_d, off)
+    return out_p, out_d, crisp, polys, scores
 
 
 def _edge_strength(mag: np.ndarray, pts: np.ndarray, dirs: np.ndarray, off) -> np.ndarray:

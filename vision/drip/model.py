@@ -61,6 +61,11 @@ class DripModel:
     cut : (u0, u1) the cut lines; length_px, width_px: the cut template's size
         (Length_0, Width_0 of Eq. 9).
     area_px : S_unit of Eq. 8 (binarised area of one part, full resolution).
+    tubes : the tube ends beyond the cut lines, for the layer judge only (they
+        bend, so they are fitted as two-segment chains after the match):
+        pts (T, 2), dirs (T, 2), seg (T,) int8 (0/1 small side root/tip, 2/3
+        large side root/tip), pivots (4, 2) (root and mid of each side),
+        polys: list of 5 (P, 2) outlines [body between the cuts, seg 0..3].
     color : True when taught on a BGR image (then colour is expected).
     weights_rgb : Eq. 7 weights.  params : matching parameters (DEFAULT_PARAMS).
     """
@@ -74,6 +79,7 @@ class DripModel:
     length_px: float
     width_px: float
     area_px: float
+    tubes: dict = field(default_factory=dict)
     color: bool = True
     weights_rgb: tuple = PAPER_WEIGHTS_RGB
     params: dict = field(default_factory=lambda: dict(DEFAULT_PARAMS))
@@ -81,7 +87,11 @@ class DripModel:
     # -- model_io bridge: flat arrays + JSON-able meta --------------------------
     def to_arrays(self) -> tuple[dict, dict]:
         arrays = {"footprint": self.footprint, "chamber_small": self.chambers[0],
-                  "chamber_large": self.chambers[1]}
+                  "chamber_large": self.chambers[1], "tube_pts": self.tubes["pts"],
+                  "tube_dirs": self.tubes["dirs"], "tube_seg": self.tubes["seg"],
+                  "tube_pivots": self.tubes["pivots"]}
+        for k, poly in enumerate(self.tubes["polys"]):
+            arrays[f"poly{k}"] = poly
         for lv, d in self.levels.items():
             arrays[f"pts{lv}"] = d["pts"]
             arrays[f"dirs{lv}"] = d["dirs"]
@@ -111,7 +121,15 @@ class DripModel:
                 levels[lv] = dict(pts=pts, dirs=dirs, labels=labels, mag=float(meta["mags"][str(lv)]))
             params = dict(DEFAULT_PARAMS)
             params.update(meta.get("params", {}))
+            tubes = dict(pts=np.asarray(arrays["tube_pts"], np.float32),
+                         dirs=np.asarray(arrays["tube_dirs"], np.float32),
+                         seg=np.asarray(arrays["tube_seg"], np.int8),
+                         pivots=np.asarray(arrays["tube_pivots"], np.float64),
+                         polys=[np.asarray(arrays[f"poly{k}"], np.float32) for k in range(5)])
+            if tubes["pivots"].shape != (4, 2) or tubes["dirs"].shape != tubes["pts"].shape:
+                raise ModelError("drip model tube arrays are inconsistent")
             m = cls(levels=levels, footprint=np.asarray(arrays["footprint"], np.float32),
+                    tubes=tubes,
                     chambers=[np.asarray(arrays["chamber_small"], np.float32),
                               np.asarray(arrays["chamber_large"], np.float32)],
                     small_c=np.asarray(meta["small_c"], np.float64),
@@ -284,10 +302,61 @@ def teach_drip(image: np.ndarray, grasp_xy, angle_deg: float, roi=None,
         labels[in_l & (v >= 0)] = LARGE_LOWER
         levels[lv] = dict(pts=pts, dirs=(d / m[:, None]).astype(np.float32), labels=labels,
                           mag=float(np.median(m)))
+    tubes = _teach_tubes(can, part, cut, HU, HV, rng)
     model = DripModel(levels=levels, footprint=fp, chambers=chambers, small_c=small_c,
+                      tubes=tubes,
                       hinge=hinge, cut=cut, length_px=float(cut[1] - cut[0]),
                       width_px=float(cols[int(HU + cut[0]):int(HU + cut[1]) + 1].max()),
                       area_px=area_px, color=color, weights_rgb=tuple(weights_rgb), params=P)
     log.info("taught drip model: %d/%d/%d points, chambers %.0f..%.0f and %.0f..%.0f px",
              *(len(levels[lv]["pts"]) for lv in LEVELS), su0, su1, lu0, lu1)
     return model
+
+
+def _teach_tubes(can, part, cut, HU, HV, rng, max_points=600) -> dict:
+    """Tube-end edge points, pivots and outlines beyond the cut lines (template px)."""
+    cols = part.sum(0)
+    nz = np.nonzero(cols)[0]
+    umin, umax = nz.min() - HU, nz.max() - HU
+
+    def centre_v(u):
+        c = part[:, int(np.clip(round(u + HU), 0, part.shape[1] - 1))]
+        idx = np.nonzero(c)[0]
+        return float(idx.mean() - HV) if len(idx) else 0.0
+
+    mid_s = (cut[0] + umin) / 2.0
+    mid_l = (cut[1] + umax) / 2.0
+    pivots = np.array([[cut[0], centre_v(cut[0])], [mid_s, centre_v(mid_s)],
+                       [cut[1], centre_v(cut[1])], [mid_l, centre_v(mid_l)]], np.float64)
+    gs = cv2.GaussianBlur(can, (0, 0), 1.0)
+    dx = cv2.Sobel(gs, cv2.CV_32F, 1, 0, ksize=3)
+    dy = cv2.Sobel(gs, cv2.CV_32F, 0, 1, ksize=3)
+    mag = cv2.magnitude(dx, dy)
+    zone = cv2.dilate(part, np.ones((5, 5), np.uint8))
+    u_img = np.arange(part.shape[1]) - HU
+    side = (u_img < cut[0]) | (u_img > cut[1])
+    zone = zone * side[None, :].astype(np.uint8)
+    lo = float(np.percentile(mag[zone > 0], 75)) if zone.any() else 10.0
+    edges = cv2.Canny(dx.astype(np.int16), dy.astype(np.int16), 0.5 * lo, lo, L2gradient=True)
+    ys, xs = np.nonzero((edges > 0) & (zone > 0))
+    if len(xs) > max_points:
+        sel = np.sort(rng.choice(len(xs), max_points, replace=False))
+        ys, xs = ys[sel], xs[sel]
+    d = np.stack([dx[ys, xs], dy[ys, xs]], 1)
+    d /= np.maximum(np.linalg.norm(d, axis=1), 1e-6)[:, None]
+    u = xs - HU
+    seg = np.where(u < cut[0], np.where(u >= mid_s, 0, 1), np.where(u <= mid_l, 2, 3)).astype(np.int8)
+    polys = []
+    for lo_u, hi_u in ((cut[0], cut[1]), (mid_s, cut[0]), (umin - 1, mid_s),
+                       (cut[1], mid_l), (mid_l, umax + 1)):
+        m = np.zeros_like(part)
+        a, b = int(max(0, lo_u + HU)), int(min(part.shape[1], hi_u + HU + 1))
+        m[:, a:b] = part[:, a:b]
+        cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        if cnts:
+            poly = max(cnts, key=cv2.contourArea)[:, 0, :].astype(np.float32) - (HU, HV)
+        else:
+            poly = np.array([[lo_u, -1], [hi_u, -1], [hi_u, 1], [lo_u, 1]], np.float32)
+        polys.append(poly)
+    return dict(pts=np.stack([u, ys - HV], 1).astype(np.float32), dirs=d.astype(np.float32),
+                seg=seg, pivots=pivots, polys=polys)
