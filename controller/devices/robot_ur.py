@@ -284,7 +284,7 @@ class UrRobot:
             raise RobotConnectionError(f"re-uploading the control script failed: {exc}",
                                        device=self.url) from None
         deadline = time.monotonic() + 5.0
-        while self._receiver().getRuntimeState() != 2:
+        while not (self._dash.running() and self._receiver().getRuntimeState() == 2):
             if time.monotonic() > deadline:
                 raise DeviceTimeout("the control script did not start within 5 s",
                                     device=self.url, request="reupload script")
@@ -299,7 +299,9 @@ class UrRobot:
                 raise RobotConnectionError(f"robot link lost during {request}: {exc}",
                                            device=self.url, request=request) from None
             if not ok:
-                self._raise_if_stopped(request)
+                for _ in range(20):  # the RTDE stream may be a few samples behind the stop
+                    self._raise_if_stopped(request)
+                    time.sleep(0.005)
                 raise RobotError(f"robot refused {request} (control script not running?)",
                                  device=self.url, request=request)
             self._last_move_kind = kind
@@ -427,7 +429,8 @@ class UrRobot:
             deadline = time.monotonic() + timeout_s
             try:
                 dash.closeSafetyPopup()
-                if self._stop_state(r) is not None or r.getSafetyMode() != 1:
+                # ask the dashboard, not RTDE: its answer is not a stream sample behind
+                if "NORMAL" not in dash.safetystatus() or self._stop_state(r) is not None:
                     while True:
                         try:
                             dash.unlockProtectiveStop()
@@ -437,24 +440,33 @@ class UrRobot:
                                 time.sleep(0.5)  # a real UR refuses for 5 s after the stop
                                 continue
                             raise RobotStopped(f"unlock refused: {exc}", device=self.url,
-                                               state=self.status().state.value,
+                                               state=self._stop_state_name(),
                                                request="unlock") from None
-                self._wait(lambda: self._stop_state(r) is None, deadline, "safety normal")
-                if r.getRobotMode() == ROBOT_MODE_POWER_OFF:
+                self._wait(lambda: "NORMAL" in dash.safetystatus()
+                           and self._stop_state(r) is None, deadline, "safety normal")
+                if r.getRobotMode() == ROBOT_MODE_POWER_OFF or "POWER_OFF" in dash.robotmode():
                     dash.powerOn()
                     self._wait(lambda: r.getRobotMode() == ROBOT_MODE_IDLE, deadline, "power on")
                 if r.getRobotMode() == ROBOT_MODE_IDLE:
                     dash.brakeRelease()
                     self._wait(lambda: r.getRobotMode() == ROBOT_MODE_RUNNING, deadline,
                                "brake release")
+                running = dash.running()
             except RuntimeError as exc:
                 raise RobotConnectionError(f"dashboard failed during unlock: {exc}",
                                            device=self.url) from None
             if self._ctl is None:
                 self._connect_control()
-            elif r.getRuntimeState() != 2:
+            elif not running:
                 self._restart_script()
         log.info("robot %s recovered", self.name)
+
+    def _stop_state_name(self) -> str:
+        try:
+            st = self._stop_state(self._receiver())
+        except (RobotConnectionError, RuntimeError):
+            return "disconnected"
+        return st.value if st is not None else "normal"
 
     def _wait(self, cond, deadline: float, what: str) -> None:
         while not cond():
