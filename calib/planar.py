@@ -39,6 +39,7 @@ from controller.errors import CalibrationError
 
 log = logging.getLogger(__name__)
 
+TRANSLATION_TOL_DEG = 0.01
 DEFAULT_THRESHOLD_MM = 0.1
 """Residual above which a view is an outlier (2 px at 0.05 mm/px; >> 0.01 mm noise)."""
 
@@ -120,6 +121,16 @@ class PlanarFit:
 
     def base_to_pixel(self, pts_mm) -> np.ndarray:
         return apply_affine(invert_affine(self.A_base_px), pts_mm)
+
+    def predict_mark_base(self, tcp_xy_mm, angle_deg: float = 0.0) -> np.ndarray:
+        """Where the mark is (base xy, mm) with the TCP at ``tcp_xy_mm`` turned by
+        ``angle_deg`` from the reference orientation: ``t + R(a) c``."""
+        return np.asarray(tcp_xy_mm, float).reshape(2) + _rot2(math.radians(angle_deg)) \
+            @ self.mark_offset_mm
+
+    def predict_mark_px(self, tcp_xy_mm, angle_deg: float = 0.0) -> np.ndarray:
+        """The mark's predicted pixel (undistorted) for a verification pose."""
+        return self.base_to_pixel(self.predict_mark_base(tcp_xy_mm, angle_deg))[0]
 
     def summary(self) -> dict:
         return {
@@ -250,7 +261,9 @@ def fit_planar_mapping(pixels_px, tcp_xy_mm, angles_deg=None, *, model: str = "a
         raise CalibrationError(f"unknown planar model {model!r} (affine2d or similarity)")
     p, t, a_deg = _check_inputs(pixels_px, tcp_xy_mm, angles_deg)
     a_rad = np.radians(a_deg)
-    trans = np.abs(a_deg) < 1e-9
+    # views within TRANSLATION_TOL_DEG count as translations for RANSAC and the
+    # checks; the joint fit always uses the exact angles
+    trans = np.abs(a_deg) < TRANSLATION_TOL_DEG
     n_t = int(trans.sum())
     if n_t < 3:
         raise CalibrationError(f"need >= 3 translation views (angle 0) for the mapping, got "
@@ -278,6 +291,8 @@ def fit_planar_mapping(pixels_px, tcp_xy_mm, angles_deg=None, *, model: str = "a
         flip = bool(np.linalg.det(np.asarray(A_aff)[:, :2]) < 0)
     rot_views = ~trans
     with_c = bool(rot_views.any())
+    if not with_c:
+        a_rad = np.zeros_like(a_rad)
     max_angle = float(np.max(np.abs(a_deg))) if with_c else 0.0
     if with_c and max_angle < min_rotation_deg:
         raise CalibrationError(
@@ -340,6 +355,18 @@ def rotation_angles(max_angle_deg: float, per_side: int = 1) -> tuple[float, ...
     """Symmetric rotation angles, e.g. ``(-a, +a)`` or ``(-a, -a/2, a/2, a)``."""
     steps = [max_angle_deg * (k + 1) / per_side for k in range(per_side)]
     return tuple([-s for s in reversed(steps)] + steps)
+
+
+def views_from_poses(poses: list[Pose], ref_pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """TCP xy (N, 2) mm and in-plane angles (N,) deg of the robot's *reported* poses.
+
+    Feed :func:`fit_planar_mapping` the poses the robot reports after each
+    move (``getActualTCPPose``), not the commanded ones: the encoder-seen
+    part of the robot's repeatability then drops out of the fit.
+    """
+    xy = np.array([[p.x_mm, p.y_mm] for p in poses], dtype=float).reshape(-1, 2)
+    ang = np.array([planar_angle_deg(p, ref_pose) for p in poses], dtype=float)
+    return xy, ang
 
 
 def grid_poses(center_pose: Pose, span_mm: float | tuple[float, float], n: int = 3,

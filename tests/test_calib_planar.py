@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from calib.geometry import Pose
-from calib.planar import (fit_planar_mapping, grid_poses, max_rotation_deg, planar_angle_deg)
+from calib.planar import (fit_planar_mapping, grid_poses, max_rotation_deg, planar_angle_deg,
+                          views_from_poses)
 from calib.simulate import TrueCamera, simulate_views, truth_error_mm
 from controller.errors import CalibrationError
 
@@ -147,3 +148,23 @@ def test_max_rotation_keeps_the_mark_inside_the_image_margin():
     assert max_rotation_deg(near_cam.A_base_px, near, (640, 640), MARK, limit_deg=15) == 15
     # a radius bound is conservative: never larger than the exact direction's answer
     assert max_rotation_deg(cam.A_base_px, mark_px, (640, 640), float(np.linalg.norm(far))) <= a
+
+
+def test_fit_from_reported_poses_with_tiny_orientation_noise():
+    rng = np.random.default_rng(7)
+    cam = _camera()
+    plan = grid_poses(CENTRE, 20.0, 3, (-15.0, 15.0))
+    # the robot reports each pose with a few millidegrees of orientation noise
+    from calib.geometry import rotate_about_base_z
+    reported = [rotate_about_base_z(p.pose, np.radians(rng.normal(0, 0.002)),
+                                    (p.pose.x_mm, p.pose.y_mm)) for p in plan]
+    xy, ang = views_from_poses(reported, CENTRE)
+    assert ang[:9] == pytest.approx(np.zeros(9), abs=0.01)
+    assert ang[9:] == pytest.approx([p.angle_deg for p in plan[9:]], abs=0.01)
+    pix = np.array([cam.to_pixel(t + np.array([[np.cos(np.radians(a)), -np.sin(np.radians(a))],
+                                                [np.sin(np.radians(a)), np.cos(np.radians(a))]])
+                                 @ MARK)[0] for t, a in zip(xy, ang)])
+    fit = fit_planar_mapping(pix + rng.normal(0, 0.1, pix.shape), xy, ang)
+    assert truth_error_mm(fit.A_base_px, cam) < 0.02 and not fit.outliers
+    # verification: predicted vs (noise-free) observed pixel of a rotation view
+    assert np.linalg.norm(fit.predict_mark_px(xy[12], ang[12]) - pix[12]) < 0.3
