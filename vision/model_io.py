@@ -78,7 +78,8 @@ def load_model(path, kind: str) -> tuple[dict, dict]:
     """
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
+        data = path.read_bytes()
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
             if "__header__" not in z.files:
                 raise ModelError(f"{path}: not a cellctl model file (no header)")
             header = json.loads(bytes(z["__header__"]).decode("utf-8"))

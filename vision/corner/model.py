@@ -104,7 +104,7 @@ class CornerModel:
             self._cache[key] = (pts[keep].astype(np.float32), dirs.astype(np.float32))
         return self._cache[key]
 
-    def auto_levels(self, image_shape=None, max_levels: int = 5, min_points: int = 24) -> int:
+    def auto_levels(self, image_shape=None, max_levels: int = 4, min_points: int = 24) -> int:
         """Number of pyramid levels above the base: coarsest level keeps >= ``min_points``
         template points and a radius >= 12 px (and fits the image)."""
         lev = 0

@@ -1,0 +1,114 @@
+"""The hybrid corner matcher on rendered DP scenes and bad input."""
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from controller.errors import ImageError
+from mocks.dp_scene import CornerPose, DpScene, FilmLayer, render_dp_scene
+from vision.corner import corner_rois, find_corner, find_corners, teach_corner
+from vision.corner import surface as surf
+
+
+def _scene(plate, film_tex="speckle", film_amp=24.0, plate_gray=172.0, seed=3):
+    return DpScene(blm=CornerPose(500, 400, 0.0),
+                   films=[FilmLayer(CornerPose(540, 430, 0.0), film_tex, 150, film_amp, 3.0, 1.0)],
+                   plate=plate, plate_gray=plate_gray, noise_sigma=2.0, vignetting=0.05, seed=seed)
+
+
+@pytest.fixture(scope="module")
+def taught():
+    sc = _scene(CornerPose(900.3, 700.6, 0.4))
+    img = render_dp_scene(sc)
+    p = sc.plate
+    shape_roi, surface_roi = corner_rois((p.x_px, p.y_px), p.angle_deg, image_shape=img.shape)
+    return sc, teach_corner(img, (p.x_px, p.y_px), shape_roi, surface_roi)
+
+
+@pytest.mark.parametrize("d", [(2.3, -1.7, 0.0), (0.0, 0.0, 1.0), (5.5, 3.2, -2.0), (-40.2, 25.7, 6.5)])
+def test_moved_plate_found_to_subpixel_and_fine_angle(taught, d):
+    sc, model = taught
+    p = sc.plate
+    moved = dataclasses.replace(sc, seed=11, plate=CornerPose(p.x_px + d[0], p.y_px + d[1],
+                                                             p.angle_deg + d[2]))
+    m = find_corner(model, render_dp_scene(moved), min_score=0)
+    assert math.hypot(m.x - moved.plate.x_px, m.y - moved.plate.y_px) < 0.5
+    assert abs(m.angle_deg - d[2]) < 0.1
+    assert 0.0 <= m.score <= 1.0
+
+
+def test_full_circle_search_finds_a_rotated_plate(taught):
+    sc, model = taught
+    p = sc.plate
+    moved = dataclasses.replace(sc, seed=12, plate=CornerPose(1300.0, 900.0, p.angle_deg + 137.0),
+                                films=[])
+    m = find_corner(model, render_dp_scene(moved), angle_range_deg=(-180, 180), min_score=0)
+    assert math.hypot(m.x - 1300.0, m.y - 900.0) < 1.0
+    assert abs(((m.angle_deg - 137.0) + 180) % 360 - 180) < 0.2
+
+
+def test_inverted_contrast_needs_ignore_global_polarity(taught):
+    sc, model = taught
+    dark = dataclasses.replace(sc, seed=13, plate_gray=128.0)
+    img = render_dp_scene(dark)
+    m = find_corner(model, img, min_score=0)
+    assert math.hypot(m.x - sc.plate.x_px, m.y - sc.plate.y_px) < 1.0
+    strict = find_corner(model, img, min_score=0, polarity="use_polarity")
+    assert strict is None or math.hypot(strict.x - sc.plate.x_px, strict.y - sc.plate.y_px) > 5 \
+        or strict.shape_score < 0.3
+
+
+def test_distractor_corners_fool_shape_alone_but_not_the_hybrid(taught):
+    sc, model = taught
+    neg_img = render_dp_scene(dataclasses.replace(sc, plate=None, seed=14))
+    shape_only = find_corner(model, neg_img, min_score=0, lambda_=1.0)
+    distractors = [(540, 430), (500, 400)]  # the film's and the back plate's corners
+    assert min(math.hypot(shape_only.x - x, shape_only.y - y) for x, y in distractors) < 3
+    assert shape_only.score > 0.8  # shape alone would accept a textured corner
+    neg = find_corner(model, neg_img, min_score=0)
+    pos = find_corner(model, render_dp_scene(sc), min_score=0)
+    assert neg.surface_score < 0.5 < 0.8 < pos.surface_score
+    assert pos.score - neg.score > 0.2
+
+
+def test_augmented_ncc_closed_form_matches_the_vectors():
+    rng = np.random.default_rng(7)
+    p = rng.normal(100, 3.0, 500)
+    A = surf.augment_value(3.0, 500, 0.8)
+    assert surf.augmented_ncc(rng.normal(100, 3.0, 500) * 0 + p, A) == pytest.approx(
+        surf.t_global(float(p.std()), 3.0, 0.8), rel=1e-6)
+
+
+@pytest.mark.parametrize("bad, what", [
+    (np.zeros((100, 100), np.float32), "dtype"),
+    (np.zeros((100, 100, 2), np.uint8), "channels"),
+    (np.zeros((0, 0), np.uint8), "empty"),
+    ("image.png", "numpy array"),
+])
+def test_bad_images_are_refused_by_name(taught, bad, what):
+    _, model = taught
+    with pytest.raises(ImageError, match=what):
+        find_corners(model, bad)
+
+
+def test_image_smaller_than_template_is_refused(taught):
+    _, model = taught
+    with pytest.raises(ImageError, match="smaller than the template"):
+        find_corners(model, np.zeros((100, 100), np.uint8))
+
+
+def test_roi_outside_image_is_refused():
+    img = np.zeros((200, 200), np.uint8)
+    with pytest.raises(ImageError, match="outside"):
+        teach_corner(img, (50, 50), (40, 40, 260, 180))
+
+
+def test_colour_input_uses_bgr_weights(taught):
+    sc, model = taught
+    gray = render_dp_scene(sc)
+    bgr = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+    a, b = find_corner(model, gray, min_score=0), find_corner(model, bgr, min_score=0)
+    assert (a.x, a.y, a.angle_deg) == pytest.approx((b.x, b.y, b.angle_deg))
