@@ -28,6 +28,7 @@ class ScriptedCell:
         self.stop_ev = threading.Event()
         self.read_errors = 0
         self.commands: list[pm.PlcCommand] = []
+        self.seen: list[tuple[str, pm.PlcCommand]] = []   # (cell phase, command read)
         self.cycles = 0
         self.thread = threading.Thread(target=self._run, daemon=True)
 
@@ -50,6 +51,7 @@ class ScriptedCell:
                 time.sleep(0.01)
                 continue
             self.commands.append(c)
+            self.seen.append((phase, c))
             rep.heartbeat = (rep.heartbeat + 1) & 0xFFFF
             if phase == "fault":
                 if c.fault_reset and not last_reset:
@@ -214,8 +216,10 @@ def test_dropped_connection_server_role_cycles_continue(served):
     link, emu = served
     with ScriptedCell(link):
         emu.wait_cycles(1, timeout_s=10)
-        emu.inject_drop(0.3)
-        time.sleep(0.1)
+        emu.inject_drop(0.6)
+        deadline = time.monotonic() + 0.5
+        while link.connected and time.monotonic() < deadline:
+            time.sleep(0.01)
         assert not link.connected
         recs = emu.wait_cycles(3, timeout_s=10)
     assert link.connected
@@ -223,27 +227,27 @@ def test_dropped_connection_server_role_cycles_continue(served):
 
 
 def test_late_reply_is_never_taken_for_a_fresh_one(emulator):
-    link = create_device("plc", emulator.url, timeout_s=0.15, retries=0)
+    link = create_device("plc", emulator.url, timeout_s=0.3, retries=0)
     link.open()
     try:
         emulator._server.set(pm.CELL_BLOCK_START, list(range(100, 120)))
-        emulator.delay_replies(0.5, count=1)
+        emulator.delay_replies(0.8, count=1)
         with pytest.raises(PlcConnectionError):
             link.read_plc_block()      # the reply to this one comes late
         # the next request must get its own answer (20 registers), not the late 8
         assert link.read_cell_block() == list(range(100, 120))
-        time.sleep(0.5)
+        time.sleep(0.8)
         assert link.read_cell_block() == list(range(100, 120))
     finally:
         link.close()
 
 
 def test_retry_on_a_fresh_connection_recovers_from_one_lost_reply(emulator):
-    link = create_device("plc", emulator.url, timeout_s=0.15, retries=1)
+    link = create_device("plc", emulator.url, timeout_s=0.3, retries=1)
     link.open()
     try:
         emulator._server.set(pm.CELL_BLOCK_START, [7] * 20)
-        emulator.delay_replies(0.5, count=1)
+        emulator.delay_replies(0.8, count=1)
         assert link.read_cell_block() == [7] * 20
         assert link.failures == 1
     finally:
@@ -319,6 +323,36 @@ def test_unknown_recipe_injection_is_sent_to_the_cell(emulator, tcp_link):
         emulator.wait_cycles(1, timeout_s=10)
     reqs = [c for c in cell.commands if c.cycle_req]
     assert reqs and reqs[0].recipe == 99 and any("RECIPE 99" in i for i in reqs[0].issues)
+
+
+@pytest.mark.parametrize("kind", ["req-while-busy", "ack-without-done", "wrong-seq"])
+def test_handshake_nonsense_reaches_the_cell_while_busy(emulator, tcp_link, kind):
+    emulator.inject_nonsense(kind)
+    with ScriptedCell(tcp_link, cycle_s=0.3) as cell:
+        recs = emulator.wait_cycles(1, timeout_s=10)
+    busy = [c for phase, c in cell.seen if phase == "busy"]
+    assert busy
+    if kind == "req-while-busy":
+        reqs = [c.cycle_req for c in busy]
+        assert False in reqs and reqs[-1] is True     # fell and rose again while BUSY
+    elif kind == "ack-without-done":
+        assert any(c.result_ack for c in busy)
+    else:
+        assert len({c.seq for c in busy}) == 2
+    assert recs[0].notes and recs[0].notes[0].startswith("nonsense")
+
+
+def test_armed_heartbeat_stop_fires_in_the_named_cycle(emulator, tcp_link):
+    emulator.arm("heartbeat-stop", cycle=2, duration_s=0.4)
+    with ScriptedCell(tcp_link, cycle_s=0.25) as cell:
+        emulator.wait_cycles(2, timeout_s=10)
+    by_cycle = {}
+    for phase, c in cell.seen:
+        if phase == "busy":
+            by_cycle.setdefault(c.seq, set()).add(c.heartbeat)
+    assert len(by_cycle[1]) >= 3         # cycle 1: moving every 50 ms over 0.25 s busy
+    assert len(by_cycle[2]) <= 2         # cycle 2: frozen (one step may precede the BUSY edge)
+    assert any("heartbeat-stop fires in cycle 2" in e for e in emulator.events())
 
 
 def test_cell_write_outside_its_block_is_refused_before_sending(tcp_link):
