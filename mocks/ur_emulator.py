@@ -643,6 +643,8 @@ class UrEmulatorControl:
 
 # -- standalone ---------------------------------------------------------------------------------------
 def run_server(host: str, options: dict, *, watch_stdin: bool) -> int:
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: done.set())
     try:
         server = UrEmulatorServer(host, **options)
         server.start()
@@ -652,8 +654,6 @@ def run_server(host: str, options: dict, *, watch_stdin: bool) -> int:
     print(json.dumps({"ready": True, "host": host, "url": f"ur://{host}", "rtde_port": RTDE_PORT,
                       "dashboard_port": DASHBOARD_PORT, "script_port": SCRIPT_PORT,
                       "control_port": server.control_port, "pid": os.getpid()}), flush=True)
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *a: done.set())
     if watch_stdin:
         def watch():
             try:
