@@ -68,16 +68,20 @@ class CellController(JobsMixin):
     calibrations : CalibrationStore.
     cyclelog : CycleLog or None.
     on_cycle : callable(CycleReport), called from the loop thread when a cycle ends.
+    on_cycle_start : callable(CycleReport), called from the loop thread when the PLC
+        requests a cycle (before it is checked); the simulation harness injects faults here.
     """
 
     def __init__(self, cfg: dict, *, plc, robot, cameras, light, recipes: dict,
-                 calibrations, cyclelog=None, on_cycle: Callable[[CycleReport], Any] | None = None):
+                 calibrations, cyclelog=None, on_cycle: Callable[[CycleReport], Any] | None = None,
+                 on_cycle_start: Callable[[CycleReport], Any] | None = None):
         self.cfg = cfg
         self.plc, self.robot, self.cameras, self.light = plc, robot, cameras, light
         self.recipes = dict(recipes)
         self.calibrations = calibrations
         self.cyclelog = cyclelog
         self.on_cycle = on_cycle
+        self.on_cycle_start = on_cycle_start
         self.poll_s = cfg["plc"]["poll_ms"] / 1000.0
         self.cycle_timeout_s = float(cfg["cell"]["cycle_timeout_s"])
         self.ack_timeout_s = float(cfg["plc"]["ack_timeout_s"])
@@ -383,6 +387,11 @@ class CellController(JobsMixin):
                                  product=str(cmd.product), t_request=time.monotonic())
         self.cycles.append(self.cycle)
         del self.cycles[:-10000]
+        if self.on_cycle_start is not None:
+            try:
+                self.on_cycle_start(self.cycle)
+            except Exception:  # a hook must not stop the cell
+                log.exception("on_cycle_start callback failed")
 
     def _stage_results(self, outcome: CycleOutcome) -> None:
         r = self.out.report

@@ -46,10 +46,12 @@ class CellSession:
     prepare : check each recipe's config and models before starting.
     """
 
-    def __init__(self, cfg: dict, *, on_cycle=None, recipes: dict | None = None,
-                 with_log: bool = True, prepare: bool = True, calibration_loader=None):
+    def __init__(self, cfg: dict, *, on_cycle=None, on_cycle_start=None,
+                 recipes: dict | None = None, with_log: bool = True, prepare: bool = True,
+                 calibration_loader=None):
         self.cfg = cfg
         self.on_cycle = on_cycle
+        self.on_cycle_start = on_cycle_start
         self.recipes = recipes
         self.with_log = with_log
         self.prepare = prepare
@@ -97,7 +99,8 @@ class CellSession:
         self.controller = CellController(cfg, plc=self.plc, robot=self.robot,
                                          cameras=self.cameras, light=self.light,
                                          recipes=recipes, calibrations=store,
-                                         cyclelog=self.cyclelog, on_cycle=self.on_cycle)
+                                         cyclelog=self.cyclelog, on_cycle=self.on_cycle,
+                                         on_cycle_start=self.on_cycle_start)
         self.controller.start()
 
     def _report_gripper(self) -> None:

@@ -1,0 +1,270 @@
+"""Run the cell for ``cellctl run`` and the benchmarks: sim cell or real devices.
+
+:class:`CellRun` decides nothing inside the cell logic: when the config has
+``sim://`` devices it starts the simulated cell (:class:`mocks.sim_cell.SimCell`),
+which rewrites those URLs to real loopback ones (the PLC emulator only when
+the PLC is ``sim://``: with ``--plc URL`` the cell follows that PLC), makes a
+calibration with the wizard's ``--auto`` when none exists (simulated cell
+only), then runs a :class:`~controller.cell.session.CellSession` on the
+resulting URLs.  Per cycle it yields a :class:`RunRecord`: the ``--json``
+contract fields plus, with simulated devices, the truth.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import statistics
+import time
+from dataclasses import dataclass
+
+from controller.cell.session import CellSession
+from controller.config import resolve_path
+from controller.devices.registry import parse_url
+from controller.errors import CellError
+
+log = logging.getLogger(__name__)
+
+RECIPE_NUMBERS = {"dp": 1, "drip": 2}
+
+
+def sim_schemes(cfg: dict) -> bool:
+    urls = [cfg["plc"]["url"], cfg["robot"]["url"], cfg["light"]["url"]] + \
+        [c["url"] for c in cfg["cameras"].values()]
+    return any(parse_url(u).scheme == "sim" for u in urls)
+
+
+@dataclass
+class RunRecord:
+    """One line of ``cellctl run --json`` (the contract's fields first)."""
+
+    cycle: int
+    seq: int
+    recipe: str
+    result: str
+    result_code: int
+    fault_code: int
+    iterations: int
+    residual_mm: float
+    residual_deg: float
+    cycle_s: float
+    vision_ms: float
+    true_residual_mm: float | None = None
+    true_pick_ok: bool | None = None
+    message: str = ""
+    motion_s: float = 0.0
+    extra: dict | None = None
+
+    def contract(self, simulated: bool) -> dict:
+        d = {"cycle": self.cycle, "seq": self.seq, "recipe": self.recipe, "result": self.result,
+             "result_code": self.result_code, "fault_code": self.fault_code,
+             "iterations": self.iterations, "residual_mm": round(self.residual_mm, 5),
+             "residual_deg": round(self.residual_deg, 6), "cycle_s": round(self.cycle_s, 3),
+             "vision_ms": round(self.vision_ms, 1)}
+        if simulated:
+            if self.recipe == "drip":
+                d["true_pick_ok"] = self.true_pick_ok
+            else:
+                d["true_residual_mm"] = (None if self.true_residual_mm is None
+                                         else round(self.true_residual_mm, 5))
+        return d
+
+
+class CellRun:
+    """The whole ``cellctl run``: start, iterate cycle records, stop.
+
+    Parameters
+    ----------
+    cfg : dict - loaded config (overrides applied).
+    recipe : "dp" | "drip" | None - what the embedded PLC emulator requests.
+    cycles : int | None - stop after this many cycles.
+    seed : int - simulated cell seed.
+    inject : InjectionPlan or None.
+    sim_options : extra keyword arguments of SimCell (noise_mm, world, ...).
+    """
+
+    def __init__(self, cfg: dict, *, recipe: str | None = None, cycles: int | None = None,
+                 seed: int = 7, inject=None, sim_options: dict | None = None,
+                 products: tuple[int, ...] = (0,)):
+        self.cfg_in = cfg
+        self.recipe = recipe
+        self.cycles = cycles
+        self.seed = seed
+        self.inject = inject
+        self.sim_options = dict(sim_options or {})
+        self.products = products
+        self.sim = None
+        self.session: CellSession | None = None
+        self.cfg: dict | None = None
+        self.simulated = sim_schemes(cfg)
+        self._q: queue.Queue = queue.Queue()
+        self.records: list[RunRecord] = []
+
+    # -- start / stop ---------------------------------------------------------------------
+    def start(self) -> "CellRun":
+        try:
+            self._start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def _start(self) -> None:
+        cfg = self.cfg_in
+        if self.simulated:
+            from mocks.plc_emulator import EmulatorPolicy
+            from mocks.sim_cell import SimCell
+            policy = None
+            if parse_url(cfg["plc"]["url"]).scheme == "sim":
+                policy = EmulatorPolicy.from_query(parse_url(cfg["plc"]["url"]).query)
+                if self.recipe:
+                    policy.recipes = (RECIPE_NUMBERS[self.recipe],)
+                policy.products = tuple(self.products)
+                if self.cycles:
+                    policy.cycles = int(self.cycles)
+            self.sim = SimCell(cfg, seed=self.seed, plc_policy=policy, **self.sim_options)
+            cfg = self.sim.start()
+            self._ensure_calibrated(cfg)
+        elif self.inject is not None and self.inject.items:
+            raise CellError("--inject needs the simulated cell (a config with sim:// devices)")
+        self.cfg = cfg
+        start_hook = None
+        if self.inject is not None and self.sim is not None:
+            def start_hook(rep):
+                self.inject.on_cycle_start(rep, self.sim, cfg)
+        self.session = CellSession(cfg, on_cycle=self._q.put, on_cycle_start=start_hook).start()
+
+    def _ensure_calibrated(self, cfg: dict) -> None:
+        """Simulated cell only: `cellctl calibrate --auto` when no calibration exists."""
+        paths = {resolve_path(cfg, cfg["cell"]["calibration"])}
+        for pc in cfg["dp"]["products"].values():
+            if pc.get("calibration"):
+                paths.add(resolve_path(cfg, pc["calibration"]))
+        missing = [p for p in paths if not p.exists()]
+        if not missing:
+            return
+        try:
+            from controller import wizard
+        except ImportError:
+            raise CellError(f"no calibration ({', '.join(map(str, missing))}) and the "
+                            "calibration wizard is not available; run `cellctl calibrate`") \
+                from None
+        log.warning("no calibration: running the calibration wizard (--auto) in the simulated "
+                    "cell")
+        wizard.auto_calibrate(cfg, self.sim)
+
+    def stop(self) -> None:
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        if self.sim is not None:
+            self.sim.stop()
+            self.sim = None
+
+    def __enter__(self) -> "CellRun":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    # -- cycles ---------------------------------------------------------------------------------
+    @property
+    def controller(self):
+        return self.session.controller
+
+    def next_record(self, timeout_s: float) -> RunRecord | None:
+        """The next finished cycle (with truth in simulation), or None after the timeout."""
+        try:
+            rep = self._q.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+        rec = self._record(rep)
+        if self.inject is not None:
+            self.inject.on_cycle_end(rep)
+        self.records.append(rec)
+        return rec
+
+    def _record(self, rep) -> RunRecord:
+        o = rep.outcome
+        rec = RunRecord(cycle=rep.cycle, seq=rep.seq, recipe=rep.recipe, result=rep.result,
+                        result_code=rep.result_code, fault_code=rep.fault_code,
+                        iterations=o.iterations if o else 0,
+                        residual_mm=o.residual_mm if o else 0.0,
+                        residual_deg=o.residual_deg if o else 0.0, cycle_s=rep.cycle_s,
+                        vision_ms=o.vision_ms if o else 0.0, message=rep.message,
+                        motion_s=o.motion_s if o else 0.0, extra=o.extra if o else None)
+        if self.sim is not None:
+            try:
+                t = self.sim.truth()
+            except (OSError, RuntimeError, CellError) as exc:
+                log.warning("truth not available: %s", exc)
+                t = {}
+            placed = rep.result == "ok" and rep.recipe == "dp"
+            picked = rep.result == "ok" and rep.recipe == "drip"
+            lp, lk = t.get("last_place"), t.get("last_pick")
+            if rep.recipe == "dp":
+                rec.true_residual_mm = float(lp["residual_mm"]) if (placed and lp) else None
+                if rec.extra is not None and placed and lp:
+                    rec.extra["true_residual_deg"] = float(lp["residual_deg"])
+            else:
+                rec.true_pick_ok = bool(lk["ok"]) if (picked and lk) else False
+        return rec
+
+    def run(self, on_record=None, idle_timeout_s: float | None = None):
+        """Collect records until ``cycles`` are done (or forever); returns the records."""
+        idle = idle_timeout_s or (2 * float(self.cfg["cell"]["cycle_timeout_s"]) + 60.0)
+        last = time.monotonic()
+        while not self.cycles or len(self.records) < self.cycles:
+            rec = self.next_record(0.5)
+            if rec is None:
+                if self.sim is not None and self.sim.plc is not None \
+                        and time.monotonic() - last > idle:
+                    c = self.controller
+                    raise CellError(f"no cycle finished for {idle:.0f} s (cell {c.state}, "
+                                    f"fault {c.fault_code}: {c.fault_message})")
+                continue
+            last = time.monotonic()
+            if on_record is not None:
+                on_record(rec)
+        return self.records
+
+    def wait_fault_cleared(self, timeout_s: float = 5.0) -> bool:
+        """After the last cycle: give the PLC's FAULT_RESET a moment; True if not faulted."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.controller.state not in ("Aborting", "Aborted", "Clearing"):
+                return True
+            time.sleep(0.05)
+        return self.controller.state not in ("Aborting", "Aborted", "Clearing")
+
+
+def _pct(vals, q):
+    vals = sorted(v for v in vals if v is not None and not math.isnan(v))
+    if not vals:
+        return None
+    k = (len(vals) - 1) * q
+    lo, hi = int(math.floor(k)), int(math.ceil(k))
+    return vals[lo] + (vals[hi] - vals[lo]) * (k - lo)
+
+
+def summary(records: list[RunRecord]) -> dict:
+    """Counts, cycle time median/p95, iterations, residuals (measured and true)."""
+    ok = [r for r in records if r.result == "ok"]
+    dp_ok = [r for r in ok if r.recipe == "dp"]
+    drip = [r for r in records if r.recipe == "drip" and r.result == "ok"]
+    true_res = [r.true_residual_mm for r in dp_ok if r.true_residual_mm is not None]
+    return {
+        "cycles": len(records), "ok": len(ok),
+        "ng": sum(r.result == "ng" for r in records),
+        "fault": sum(r.result == "fault" for r in records),
+        "cycle_s_median": _pct([r.cycle_s for r in records], 0.5),
+        "cycle_s_p95": _pct([r.cycle_s for r in records], 0.95),
+        "iterations_median": statistics.median([r.iterations for r in dp_ok]) if dp_ok else None,
+        "residual_mm_median": _pct([r.residual_mm for r in dp_ok], 0.5),
+        "residual_mm_p95": _pct([r.residual_mm for r in dp_ok], 0.95),
+        "true_residual_mm_median": _pct(true_res, 0.5),
+        "true_residual_mm_p95": _pct(true_res, 0.95),
+        "true_pick_ok_share": (sum(bool(r.true_pick_ok) for r in drip) / len(drip)) if drip
+        else None,
+    }
