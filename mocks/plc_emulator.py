@@ -290,8 +290,8 @@ class PlcEmulator:
         if self._server is not None:
             self._server.drop_clients(refuse_s=duration_s)
         else:
+            self._link_down_until = time.monotonic() + duration_s   # first: no reconnect race
             self._client.drop()
-            self._link_down_until = time.monotonic() + duration_s
 
     def inject_nonsense(self, kind: str) -> None:
         """Arm one nonsense write; kinds: see :data:`NONSENSE_KINDS`."""

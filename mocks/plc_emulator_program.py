@@ -229,6 +229,7 @@ class PlcProgram:
             self.rec.notes.append("nonsense: RESULT_ACK without DONE")
         if e.faults.take("wrong-seq"):
             self.seq = (self.seq % 0xFFFF) + 1
+            self.next_seq = (self.seq % 0xFFFF) + 1
             self.rec.notes.append(f"nonsense: SEQ changed to {self.seq} while busy")
 
     def _wait_done(self, rep: pm.CellReport, now: float) -> None:

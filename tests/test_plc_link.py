@@ -338,7 +338,7 @@ def test_handshake_nonsense_reaches_the_cell_while_busy(emulator, tcp_link, kind
     elif kind == "ack-without-done":
         assert any(c.result_ack for c in busy)
     else:
-        assert len({c.seq for c in busy}) == 2
+        assert any(c.seq != recs[0].seq for c in busy)
     assert recs[0].notes and recs[0].notes[0].startswith("nonsense")
 
 
