@@ -59,12 +59,15 @@ def truth_error_mm(A_fit, cam: TrueCamera, n: int = 25) -> float:
 
 
 def simulate_views(cam: TrueCamera, plan: list[PlannedPose], mark_offset_mm, rng, *,
-                   noise_px: float = 0.1, robot_sigma_mm: float = 0.03 / 3.6):
+                   noise_px: float = 0.1, robot_sigma_mm: float = 0.03 / 3.6,
+                   robot_sigma_deg: float = 0.0, reported: bool = False):
     """Pixels seen for each planned pose.
 
-    The robot lands at the planned pose plus N(0, robot_sigma_mm) per axis;
-    the fit is given the *planned* (commanded) TCP xy, so the robot's
-    repeatability is an error the fit must live with.
+    The robot lands at the planned pose plus N(0, robot_sigma_mm) per axis
+    and N(0, robot_sigma_deg) in angle.  By default the fit is given the
+    *planned* (commanded) TCP xy and angle, so the robot's repeatability is
+    an error the fit must live with; ``reported=True`` gives it the pose the
+    robot landed at (a controller that reads back the actual pose).
 
     Returns
     -------
@@ -75,10 +78,11 @@ def simulate_views(cam: TrueCamera, plan: list[PlannedPose], mark_offset_mm, rng
     for pp in plan:
         t_cmd = np.array(pp.tcp_xy_mm)
         t_act = t_cmd + rng.normal(0.0, robot_sigma_mm, 2)
-        a = math.radians(pp.angle_deg)
+        a_deg = pp.angle_deg + (rng.normal(0.0, robot_sigma_deg) if robot_sigma_deg else 0.0)
+        a = math.radians(a_deg)
         R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
         mark = t_act + R @ c
         pix.append(cam.to_pixel(mark)[0] + rng.normal(0.0, noise_px, 2))
-        tcp.append(t_cmd)
-        ang.append(pp.angle_deg)
+        tcp.append(t_act if reported else t_cmd)
+        ang.append(a_deg if reported else pp.angle_deg)
     return np.array(pix), np.array(tcp), np.array(ang)

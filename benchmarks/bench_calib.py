@@ -1,0 +1,246 @@
+"""Calibration maths in simulation, against exact truth (issue 5 targets).
+
+Run: ``.venv/bin/python -m benchmarks.bench_calib [--trials N]``
+
+Figures: truth error of each DP camera's fitted mapping over its field of
+view (0.1 px detection noise, 0.03 mm robot repeatability), rotation-centre
+error, single-outlier rejection, plate pose from two corners (1.9 x 1.1 m
+plate) absolute and relative to the target, and the 3D hand-eye error of
+every OpenCV method on simulated board views, side by side.  Writes its
+section of docs/BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+import numpy as np
+
+from benchmarks.report import machine_line, write_section
+from calib.alignment import (PlanarPose, alignment_residual, correction_for_corners,
+                             pose_from_corners)
+from calib.geometry import Pose
+from calib.handeye import ALL_METHODS, DEFAULT_METHOD, calibrate_hand_eye, pose_error
+from calib.handeye_sim import simulate_hand_eye
+from calib.planar import apply_affine, fit_planar_mapping, grid_poses
+from calib.simulate import ISO_REPEATABILITY_TO_SIGMA, TrueCamera, simulate_views, truth_error_mm
+
+NOISE_PX = 0.1
+REPEAT_MM = 0.03
+SIGMA_MM = REPEAT_MM / ISO_REPEATABILITY_TO_SIGMA
+CORNERS = np.array([[-950.0, -550.0], [950.0, 550.0]])   # 1.9 x 1.1 m plate, two cameras
+PLATE_CENTRE = np.array([800.0, 0.0])
+TARGET_MARK = np.array([10.3, -10.3])                   # 14.6 mm from the tool axis
+CAMERAS = {  # name: (rotation of the image in the base, mirrored)
+    "dp1": (30.0, False),
+    "dp2": (-115.0, True),
+}
+
+
+def _camera(name: str) -> tuple[TrueCamera, Pose]:
+    angle, mirrored = CAMERAS[name]
+    corner = PLATE_CENTRE + CORNERS[0 if name == "dp1" else 1]
+    centre = Pose(corner[0] - TARGET_MARK[0], corner[1] - TARGET_MARK[1], 67.0, math.pi, 0, 0)
+    return TrueCamera.make(0.05, angle, corner, mirrored=mirrored), centre
+
+
+def _calibrate(name, rng, *, angles=(-15.0, 15.0), rotate_at="grid", sigma_mm=SIGMA_MM,
+               reported=False, outlier_px=0.0, threshold_mm=0.1, mark=TARGET_MARK,
+               sigma_deg=0.0, compensate=False):
+    cam, centre = _camera(name)
+    if mark is not TARGET_MARK:
+        corner = cam.A_base_px @ np.array([320.0, 320.0, 1.0])
+        centre = Pose(corner[0] - mark[0], corner[1] - mark[1], 67.0, math.pi, 0, 0)
+    plan = grid_poses(centre, 20.0, 3, angles, mark_offset_mm=mark if compensate else None,
+                      rotate_at=rotate_at)
+    px, tcp, ang = simulate_views(cam, plan, mark, rng, noise_px=NOISE_PX,
+                                  robot_sigma_mm=sigma_mm, robot_sigma_deg=sigma_deg,
+                                  reported=reported)
+    bad = None
+    if outlier_px:
+        bad = int(rng.integers(len(px)))
+        d = rng.normal(size=2)
+        px[bad] += outlier_px * d / np.linalg.norm(d)
+    t0 = time.perf_counter()
+    fit = fit_planar_mapping(px, tcp, ang, threshold_mm=threshold_mm)
+    fit_ms = (time.perf_counter() - t0) * 1e3
+    return cam, fit, bad, fit_ms, float(np.linalg.norm(fit.mark_offset_mm - mark))
+
+
+def _stats(v) -> str:
+    v = np.asarray(v, float)
+    return f"{np.median(v):.4f} / {np.percentile(v, 95):.4f} / {np.max(v):.4f}"
+
+
+def bench_mapping(trials: int, rng) -> tuple[list[str], dict]:
+    rows, figures = [], {}
+    configs = [
+        ("default: 3x3 grid +-10 mm, +-15 deg at every grid point (27 views), commanded poses",
+         {}),
+        ("same, if the robot reported its true landed pose (not the UR emulator's case)",
+         {"reported": True}),
+        ("3x3 grid, -20/-10/+10/+20 deg at every grid point (45 views), commanded poses",
+         {"angles": (-20.0, -10.0, 10.0, 20.0)}),
+        ("Cognex-style: 3x3 grid + -1/+1 deg at the centre (11 views)",
+         {"angles": (-1.0, 1.0), "rotate_at": "centre"}),
+        ("3x3 grid + -10/+10 deg at the centre (11 views)",
+         {"angles": (-10.0, 10.0), "rotate_at": "centre"}),
+        ("robot repeatability taken as 0.03 mm per-axis sigma (pessimistic)",
+         {"sigma_mm": REPEAT_MM}),
+        ("mark = plate corner 1.09 m from the tool axis, +-5 deg compensated rotations, "
+         "0.001 deg robot angle noise",
+         {"mark": np.array([950.0, 550.0]), "angles": (-5.0, 5.0), "compensate": True,
+          "sigma_deg": 0.001}),
+    ]
+    for label, kw in configs:
+        for name in CAMERAS:
+            te, ce, ms, within = [], [], [], 0
+            for _ in range(trials):
+                cam, fit, _, fit_ms, c_err = _calibrate(name, rng, **kw)
+                e = truth_error_mm(fit.A_base_px, cam)
+                te.append(e)
+                ce.append(c_err)
+                ms.append(fit_ms)
+                within += e <= 0.02
+            rows.append(f"| {label} | {name}{' (mirrored)' if CAMERAS[name][1] else ''} | "
+                        f"{_stats(te)} | {100.0 * within / trials:.0f} % | {_stats(ce)} | "
+                        f"{np.median(ms):.2f} |")
+            figures[(label, name)] = (te, ce)
+    return rows, figures
+
+
+def bench_outlier(trials: int, rng) -> list[str]:
+    rows = []
+    for name in CAMERAS:
+        caught, te_rob, te_ls = 0, [], []
+        for _ in range(trials):
+            seed = int(rng.integers(1 << 31))
+            cam, fit, bad, _, _ = _calibrate(name, np.random.default_rng(seed), outlier_px=9.0)
+            caught += [o["index"] for o in fit.outliers] == [bad]
+            te_rob.append(truth_error_mm(fit.A_base_px, cam))
+            cam, fit_ls, _, _, _ = _calibrate(name, np.random.default_rng(seed), outlier_px=9.0,
+                                              threshold_mm=1e9)
+            te_ls.append(truth_error_mm(fit_ls.A_base_px, cam))
+        rows.append(f"| {name} | {caught}/{trials} | {_stats(te_rob)} | {_stats(te_ls)} |")
+    return rows
+
+
+def bench_plate_pose(trials: int, rng) -> list[str]:
+    abs_xy, abs_th, rel_mm, rel_deg = [], [], [], []
+    for _ in range(trials):
+        fits, cams = {}, {}
+        for name in CAMERAS:
+            cams[name], fits[name], _, _, _ = _calibrate(name, rng)
+        truth_t = PlanarPose(PLATE_CENTRE[0] + rng.uniform(-0.5, 0.5),
+                             PLATE_CENTRE[1] + rng.uniform(-0.5, 0.5), rng.uniform(-0.02, 0.02))
+        truth_p = PlanarPose(truth_t.x_mm + rng.uniform(-3, 3), truth_t.y_mm + rng.uniform(-3, 3),
+                             truth_t.theta_deg + rng.uniform(-0.15, 0.15))
+
+        def measure(pose: PlanarPose) -> PlanarPose:
+            base = pose.apply(CORNERS)
+            meas = []
+            for k, name in enumerate(CAMERAS):
+                px = cams[name].to_pixel(base[k])[0] + rng.normal(0, NOISE_PX, 2)
+                meas.append(apply_affine(fits[name].A_base_px, px)[0])
+            return pose_from_corners(CORNERS, np.array(meas)).pose
+
+        mp, mt = measure(truth_p), measure(truth_t)
+        abs_xy.append(math.hypot(mp.x_mm - truth_p.x_mm, mp.y_mm - truth_p.y_mm))
+        abs_th.append(abs(mp.theta_deg - truth_p.theta_deg))
+        corr = correction_for_corners(CORNERS, mp, mt)
+        # apply the correction to the true plate (a perfect robot) and compare with the truth
+        piv = np.array(corr.pivot_xy_mm)
+        a = math.radians(corr.dtheta_deg)
+        moved_c = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]]) \
+            @ (np.array([truth_p.x_mm, truth_p.y_mm]) - piv) + piv + [corr.dx_mm, corr.dy_mm]
+        moved = PlanarPose(moved_c[0], moved_c[1], truth_p.theta_deg + corr.dtheta_deg)
+        d_mm, d_deg = alignment_residual(CORNERS, moved, truth_t)
+        rel_mm.append(d_mm)
+        rel_deg.append(d_deg)
+    return [f"| absolute plate pose (centre xy, mm) | {_stats(abs_xy)} |",
+            f"| absolute plate angle (deg) | {_stats(abs_th)} |",
+            f"| after one correction: largest corner distance to the true target (mm) | "
+            f"{_stats(rel_mm)} |",
+            f"| after one correction: angle to the true target (deg) | {_stats(rel_deg)} |"]
+
+
+def bench_handeye(trials: int, rng) -> list[str]:
+    cases = [("eye-in-hand, camera ~90 deg on the flange", "eye_in_hand", False),
+             ("eye-in-hand, camera ~180 deg on the flange", "eye_in_hand", True),
+             ("eye-to-hand, oblique camera (~135 deg)", "eye_to_hand", False),
+             ("eye-to-hand, camera straight down (~180 deg)", "eye_to_hand", True)]
+    rows = []
+    for label, setup, near in cases:
+        errs = {m: [] for m in ALL_METHODS}
+        for _ in range(trials):
+            sc = simulate_hand_eye(setup, rng, near_180=near)
+            for m in ALL_METHODS:
+                res = calibrate_hand_eye(sc.T_base_gripper, sc.T_cam_target, setup=setup,
+                                         method=m)
+                errs[m].append(pose_error(res.T, sc.T_true))
+        cells = []
+        for m in ALL_METHODS:
+            e = np.array(errs[m])
+            cells.append(f"{np.median(e[:, 0]):.3f} / {np.percentile(e[:, 0], 95):.3f} deg, "
+                         f"{np.median(e[:, 1]):.2f} / {np.percentile(e[:, 1], 95):.2f} mm")
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trials", type=int, default=50)
+    ap.add_argument("--handeye-trials", type=int, default=20)
+    ap.add_argument("--no-write", action="store_true", help="print only")
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(7)
+    t0 = time.perf_counter()
+    map_rows, figs = bench_mapping(args.trials, rng)
+    out_rows = bench_outlier(args.trials, rng)
+    pose_rows = bench_plate_pose(args.trials, rng)
+    he_rows = bench_handeye(args.handeye_trials, rng)
+    wall = time.perf_counter() - t0
+    default = [figs[(next(iter(k for k, _ in figs)), n)] for n in CAMERAS]
+    te_p95 = max(float(np.percentile(t, 95)) for t, _ in default)
+    ce_p95 = max(float(np.percentile(c, 95)) for _, c in default)
+    md = "\n".join([
+        "## Calibration maths (simulation, known truth)", "",
+        f"Machine: {machine_line()}.  ",
+        f"Command: `.venv/bin/python -m benchmarks.bench_calib --trials {args.trials} "
+        f"--handeye-trials {args.handeye_trials}` ({wall:.1f} s).  ",
+        f"Detection noise {NOISE_PX} px (0.05 mm/px, 640x640 px view); robot repeatability "
+        f"{REPEAT_MM} mm (ISO 9283 RP, taken as {SIGMA_MM:.4f} mm Gaussian per axis unless "
+        f"said); calibration mark {np.linalg.norm(TARGET_MARK):.1f} mm from the tool axis "
+        "unless said.  Cells: median / p95 / max over the trials.", "",
+        "### 2D mapping per DP camera (target: truth error <= 0.02 mm; rotation centre "
+        "<= 0.05 mm)", "",
+        "| sequence | camera | truth error over the FOV (mm) | runs <= 0.02 mm | "
+        "rotation-centre error (mm) | fit ms |",
+        "|---|---|---|---|---|---|", *map_rows, "",
+        f"Default sequence, worst camera: truth error p95 {te_p95:.4f} mm, rotation-centre "
+        f"error p95 {ce_p95:.4f} mm.", "",
+        "### One bad detection (9 px) among the views (target: rejected and reported)", "",
+        "| camera | rejected = the bad view, reported | truth error, robust (mm) | "
+        "truth error, plain least squares (mm) |", "|---|---|---|---|", *out_rows, "",
+        "### Plate pose from two corners (1.9 x 1.1 m plate, cameras calibrated as default)", "",
+        "| figure | median / p95 / max |", "|---|---|", *pose_rows, "",
+        "The correction is computed from plate and target measured by the same cameras "
+        "(relative measurement): calibration bias common to both cancels.", "",
+        f"### 3D hand-eye, every OpenCV method ({args.handeye_trials} data sets of 15 board "
+        f"views each, 0.1 px, 9x6 board of 25 mm, robot {SIGMA_MM:.4f} mm + 0.002 deg)", "",
+        "Cells: rotation median / p95, translation median / p95.  Default method: "
+        f"`{DEFAULT_METHOD}`.", "",
+        "| case | " + " | ".join(ALL_METHODS) + " |",
+        "|---|" + "---|" * len(ALL_METHODS), *he_rows,
+    ])
+    print(md)
+    if not args.no_write:
+        write_section("calib", md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
