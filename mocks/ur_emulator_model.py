@@ -23,18 +23,14 @@ Two poses are kept:
 from __future__ import annotations
 
 import logging
-import math
 import time
 
 import numpy as np
 
-log = logging.getLogger(__name__)
+from mocks.ur_emulator_kin import (HOME_Q, Motion, T_to_pose, fk, ik,  # noqa: F401
+                                   matrix_to_rotvec, rotvec_to_matrix)
 
-# UR5e DH parameters (metres, radians), standard DH convention.
-UR5E_D = (0.1625, 0.0, 0.0, 0.1333, 0.0997, 0.0996)
-UR5E_A = (0.0, -0.425, -0.3922, 0.0, 0.0, 0.0)
-UR5E_ALPHA = (math.pi / 2, 0.0, 0.0, math.pi / 2, -math.pi / 2, 0.0)
-HOME_Q = (0.0, -1.9, 1.9, -1.5708, -1.5708, 0.0)
+log = logging.getLogger(__name__)
 
 # robot modes, safety modes, runtime states (UR RTDE guide)
 ROBOT_MODE_POWER_OFF, ROBOT_MODE_IDLE, ROBOT_MODE_RUNNING = 3, 5, 7
@@ -53,183 +49,6 @@ CMD_MOVEJ, CMD_MOVEJ_IK, CMD_MOVEL, CMD_MOVEL_FK = 1, 2, 3, 4
 CMD_PROTECTIVE_STOP, CMD_STOPL, CMD_STOPJ, CMD_STOP_SCRIPT = 31, 33, 34, 255
 REALTIME_CMDS = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58}
 UR_READY, UR_DONE = 1, 2
-
-
-# -- kinematics -------------------------------------------------------------------------
-def fk(q) -> np.ndarray:
-    """UR5e forward kinematics: joints (6,) rad -> T_base_tool (4, 4), metres."""
-    T = np.eye(4)
-    for i in range(6):
-        ct, st = math.cos(q[i]), math.sin(q[i])
-        ca, sa = math.cos(UR5E_ALPHA[i]), math.sin(UR5E_ALPHA[i])
-        A = np.array([[ct, -st * ca, st * sa, UR5E_A[i] * ct],
-                      [st, ct * ca, -ct * sa, UR5E_A[i] * st],
-                      [0.0, sa, ca, UR5E_D[i]],
-                      [0.0, 0.0, 0.0, 1.0]])
-        T = T @ A
-    return T
-
-
-def rotvec_to_matrix(r) -> np.ndarray:
-    r = np.asarray(r, dtype=float)
-    th = float(np.linalg.norm(r))
-    if th < 1e-12:
-        return np.eye(3)
-    k = r / th
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * (K @ K)
-
-
-def matrix_to_rotvec(R) -> np.ndarray:
-    """Rotation matrix -> rotation vector via a quaternion (Shepperd), precise near pi."""
-    R = np.asarray(R, dtype=float)
-    tr = float(R[0, 0] + R[1, 1] + R[2, 2])
-    i = int(np.argmax([tr, R[0, 0], R[1, 1], R[2, 2]]))
-    if i == 0:
-        w = math.sqrt(max(0.0, 1.0 + tr)) / 2.0
-        v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / (4.0 * w)
-    else:
-        a = i - 1
-        b, c = (a + 1) % 3, (a + 2) % 3
-        va = math.sqrt(max(0.0, 1.0 + R[a, a] - R[b, b] - R[c, c])) / 2.0
-        v = np.zeros(3)
-        v[a] = va
-        v[b] = (R[b, a] + R[a, b]) / (4.0 * va)
-        v[c] = (R[c, a] + R[a, c]) / (4.0 * va)
-        w = (R[c, b] - R[b, c]) / (4.0 * va)
-    if w < 0:
-        w, v = -w, -v
-    s = float(np.linalg.norm(v))
-    if s < 1e-15:
-        return np.zeros(3)
-    return v / s * (2.0 * math.atan2(s, w))
-
-
-def pose_to_T(p) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = rotvec_to_matrix(p[3:6])
-    T[:3, 3] = p[:3]
-    return T
-
-
-def T_to_pose(T) -> np.ndarray:
-    return np.concatenate([T[:3, 3], matrix_to_rotvec(T[:3, :3])])
-
-
-def ik(pose, q_seed, iters: int = 30) -> np.ndarray | None:
-    """Damped least-squares IK from ``q_seed``; None when it does not converge (1e-6)."""
-    target = pose_to_T(pose)
-    q = np.array(q_seed, dtype=float)
-    for _ in range(iters):
-        T = fk(q)
-        err = np.concatenate([target[:3, 3] - T[:3, 3],
-                              matrix_to_rotvec(target[:3, :3] @ T[:3, :3].T)])
-        if float(np.max(np.abs(err))) < 1e-7:
-            return q
-        J = np.empty((6, 6))
-        h = 1e-6
-        for j in range(6):
-            dq = q.copy()
-            dq[j] += h
-            Tj = fk(dq)
-            J[:3, j] = (Tj[:3, 3] - T[:3, 3]) / h
-            J[3:, j] = matrix_to_rotvec(Tj[:3, :3] @ T[:3, :3].T) / h
-        lam = 1e-4
-        q = q + J.T @ np.linalg.solve(J @ J.T + lam * np.eye(6), err)
-    T = fk(q)
-    if np.linalg.norm(target[:3, 3] - T[:3, 3]) < 1e-5:
-        return q
-    return None
-
-
-# -- timing laws --------------------------------------------------------------------------
-class Trapezoid:
-    """Rest-to-rest trapezoidal (or triangular) law over distance ``dist``."""
-
-    def __init__(self, dist: float, v: float, a: float):
-        self.dist = max(0.0, float(dist))
-        v, a = max(float(v), 1e-9), max(float(a), 1e-9)
-        self.a = a
-        if self.dist <= v * v / a:
-            self.vp = math.sqrt(self.dist * a)
-            self.ta = self.vp / a
-            self.duration = 2 * self.ta
-        else:
-            self.vp = v
-            self.ta = v / a
-            self.duration = self.dist / v + self.ta
-
-    def at(self, t: float) -> tuple[float, float]:
-        a, ta, T = self.a, self.ta, self.duration
-        if t <= 0:
-            return 0.0, 0.0
-        if t >= T:
-            return self.dist, 0.0
-        if t < ta:
-            return 0.5 * a * t * t, a * t
-        if t < T - ta:
-            return 0.5 * a * ta * ta + self.vp * (t - ta), self.vp
-        td = T - t
-        return self.dist - 0.5 * a * td * td, a * td
-
-
-class Decel:
-    """Decelerate from (u0, v0) at ``a`` and hold; never beyond ``limit``."""
-
-    def __init__(self, u0: float, v0: float, a: float, limit: float):
-        self.u0, self.v0, self.a = u0, max(0.0, v0), max(float(a), 1e-9)
-        self.limit = limit
-        self.duration = self.v0 / self.a
-
-    def at(self, t: float) -> tuple[float, float]:
-        t = min(max(t, 0.0), self.duration)
-        u = self.u0 + self.v0 * t - 0.5 * self.a * t * t
-        return min(u, self.limit), (self.v0 - self.a * t) if u < self.limit else 0.0
-
-
-class Motion:
-    """One move: a path parameterised by distance and a timing law."""
-
-    def __init__(self, kind: str, start_pose, start_q, target_pose, target_q, v: float,
-                 a: float, now: float):
-        self.kind = kind  # "l" (linear in Cartesian space) or "j" (joint space)
-        self.p0, self.q0 = np.array(start_pose), np.array(start_q)
-        self.p1, self.q1 = np.array(target_pose), np.array(target_q)
-        if kind == "l":
-            self.R0 = rotvec_to_matrix(self.p0[3:])
-            self.dR = matrix_to_rotvec(self.R0.T @ rotvec_to_matrix(self.p1[3:]))
-            trans = float(np.linalg.norm(self.p1[:3] - self.p0[:3]))
-            self.length = trans if trans > 1e-5 else float(np.linalg.norm(self.dR))
-        else:
-            self.length = float(np.max(np.abs(self.q1 - self.q0)))
-        self.law = Trapezoid(self.length, v, a)
-        self.t0 = now
-        self.stopping = False
-
-    def fraction(self, now: float) -> tuple[float, float, bool]:
-        """(fraction of path done, path speed, finished)."""
-        u, vel = self.law.at(now - self.t0)
-        done = now - self.t0 >= self.law.duration
-        f = 1.0 if self.length <= 0 else min(1.0, u / self.length)
-        return f, vel, done
-
-    def pose_at(self, f: float) -> np.ndarray:
-        pos = self.p0[:3] + (self.p1[:3] - self.p0[:3]) * f
-        if f >= 1.0:
-            return np.concatenate([pos, self.p1[3:]])
-        if float(np.linalg.norm(self.dR)) < 1e-12:  # pure translation: keep the rotvec as given
-            return np.concatenate([pos, self.p0[3:]])
-        R = self.R0 @ rotvec_to_matrix(self.dR * f)
-        return np.concatenate([pos, matrix_to_rotvec(R)])
-
-    def q_at(self, f: float) -> np.ndarray:
-        return self.q0 + (self.q1 - self.q0) * f
-
-    def stop(self, decel: float, now: float) -> None:
-        u, vel = self.law.at(now - self.t0)
-        self.law = Decel(u, vel, decel, self.length)
-        self.t0 = now
-        self.stopping = True
 
 
 # -- the controller ---------------------------------------------------------------------------

@@ -545,45 +545,9 @@ def _ur_factory(url: DeviceUrl, name: str, **options) -> UrRobot:
     return UrRobot(url.host, name=name, **_driver_options(options))
 
 
-_SIM_QUERY = {"noise_mm": float, "gain_error": float, "seed": int, "host": str,
-              "stream_hz": float, "pstop_unlock_delay_s": float}
-
-
 def _sim_factory(url: DeviceUrl, name: str, **options) -> UrRobot:
-    from mocks.ur_emulator import UrEmulatorProcess
-
-    if url.host not in ("ur", ""):
-        raise ConfigError(f"the simulated robot is sim://ur, got {url.raw!r}")
-    kw = {}
-    for k, v in url.query.items():
-        if k not in _SIM_QUERY:
-            raise ConfigError(f"unknown sim://ur option {k!r} (known: {', '.join(_SIM_QUERY)})")
-        try:
-            kw[k] = _SIM_QUERY[k](v)
-        except ValueError:
-            raise ConfigError(f"sim://ur option {k}={v!r} is not a valid {_SIM_QUERY[k].__name__}")
-    host = kw.pop("host", None)
-    emu = UrEmulatorProcess(host, **kw)
-    return _SimUrRobot(emu, name=name, **_driver_options(options))
-
-
-class _SimUrRobot(UrRobot):
-    """A :class:`UrRobot` that starts its private emulator on ``open()``."""
-
-    def __init__(self, emu, **kw):
-        self._emu_pending = emu
-        super().__init__("sim-pending", **kw)
-
-    def open(self) -> None:
-        if self.emulator is None and self._emu_pending is not None:
-            self._emu_pending.start()
-            self.emulator, self._emu_pending = self._emu_pending, None
-            self.host = self.emulator.host
-        super().open()
-
-    def close(self) -> None:
-        super().close()
-        self._emu_pending = None
+    from controller.devices.robot_ur_sim import sim_factory
+    return sim_factory(url, name, **options)
 
 
 register("robot", "ur", _ur_factory)
