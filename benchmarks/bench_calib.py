@@ -90,6 +90,11 @@ def bench_mapping(trials: int, rng) -> tuple[list[str], dict]:
          {"angles": (-10.0, 10.0), "rotate_at": "centre"}),
         ("robot repeatability taken as 0.03 mm per-axis sigma (pessimistic)",
          {"sigma_mm": REPEAT_MM}),
+        ("mark = 65-inch plate corner 0.82 m from the tool axis, -10/-5/+5/+10 deg at every "
+         "grid point, translated to keep the mark in view (orientation exact, as the UR "
+         "emulator)",
+         {"mark": np.array([715.0, 402.5]), "angles": (-10.0, -5.0, 5.0, 10.0),
+          "compensate": True}),
         ("mark = plate corner 1.09 m from the tool axis, +-5 deg compensated rotations, "
          "0.001 deg robot angle noise",
          {"mark": np.array([950.0, 550.0]), "angles": (-5.0, 5.0), "compensate": True,
