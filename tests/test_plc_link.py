@@ -290,6 +290,24 @@ def test_server_role_binds_only_the_configured_interface():
         link.close()
 
 
+def test_server_role_read_without_a_plc_client_is_a_connection_error():
+    link = create_device("plc", "modbus-server://127.0.0.1:0", stale_after_s=0.2)
+    link.open()
+    try:
+        with pytest.raises(PlcConnectionError, match="no PLC client"):
+            link.read_plc_block()
+        c = ModbusTcpClient("127.0.0.1", port=link.port, timeout=1, retries=0)
+        assert c.connect()
+        c.write_registers(0, [0x21, 1], device_id=1)
+        c.close()
+        assert link.read_plc_block()[:2] == [0x21, 1]     # written just now: fresh
+        time.sleep(0.3)
+        with pytest.raises(PlcConnectionError, match="last write"):
+            link.read_plc_block()
+    finally:
+        link.close()
+
+
 def test_plc_writing_values_outside_the_map_is_flagged_not_fatal(served):
     link, emu = served
     emu.stop()   # take over as the PLC

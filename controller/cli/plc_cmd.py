@@ -42,8 +42,9 @@ def read_status(url: str, *, unit_id: int = 1, listen_s: float = 2.0) -> dict:
                 time.sleep(0.05)
         elif url.startswith("sim://"):
             time.sleep(0.1)   # let the emulator write its first scan
-        plc_regs = link.read_plc_block()
-        cell_regs = link.read_cell_block()
+        # read_registers: in server role, show what the PLC wrote even if it left since
+        plc_regs = link.read_registers(pm.PLC_BLOCK_START, pm.PLC_BLOCK_COUNT)
+        cell_regs = link.read_registers(pm.CELL_BLOCK_START, pm.CELL_BLOCK_COUNT)
         info = link.link_info() if hasattr(link, "link_info") else {}
     finally:
         link.close()

@@ -405,14 +405,19 @@ class ModbusServerLink:
     """PlcLink that serves the block (``modbus-server://IP:PORT``).
 
     The cell's writes go straight into the served registers; the PLC's block
-    is whatever the client last wrote.  :meth:`link_info` tells whether a
-    client is connected and how long ago it last wrote.
+    is whatever the client last wrote.  :meth:`read_plc_block` raises
+    :class:`~controller.errors.PlcConnectionError` while no client is
+    connected and none wrote within ``stale_after_s`` (a PLC that connects
+    per request stays "up" between its requests), so a silent PLC never
+    looks fresh.  :meth:`link_info` tells whether a client is connected and
+    how long ago it last wrote.
     """
 
     role = "server"
 
     def __init__(self, host: str, port: int = 502, *, name: str = "plc", unit_id: int = 1,
-                 url: str | None = None):
+                 url: str | None = None, stale_after_s: float = 1.0):
+        self.stale_after_s = float(stale_after_s)
         if not host:
             raise ConfigError("modbus-server:// needs the interface to bind, "
                               "e.g. modbus-server://192.168.0.5:502", key="plc.url")
@@ -444,6 +449,13 @@ class ModbusServerLink:
                 "last_plc_write_age_s": None if age is None else round(age, 3)}
 
     def read_plc_block(self) -> list[int]:
+        if not self.connected:
+            age = self.server.last_client_write_age_s()
+            if age is None or age > self.stale_after_s:
+                raise PlcConnectionError(
+                    "no PLC client connected" + ("" if age is None else
+                                                 f"; last write {age:.1f} s ago"),
+                    device=self.url)
         return self.server.get(pm.PLC_BLOCK_START, pm.PLC_BLOCK_COUNT)
 
     def read_cell_block(self) -> list[int]:
@@ -501,7 +513,9 @@ def _tcp_factory(url: DeviceUrl, name: str, **options):
 
 def _server_factory(url: DeviceUrl, name: str, **options):
     return ModbusServerLink(url.host, 502 if url.port is None else url.port, name=name,
-                            unit_id=options.get("unit_id", 1), url=url.raw)
+                            unit_id=options.get("unit_id", 1), url=url.raw,
+                            **({"stale_after_s": options["stale_after_s"]}
+                               if "stale_after_s" in options else {}))
 
 
 def _sim_factory(url: DeviceUrl, name: str, **options):
