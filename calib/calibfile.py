@@ -363,3 +363,18 @@ def drip_camera_from_fit(fit, *, lens: LensModel | None = None, device: dict | N
                              np.asarray(fit.H_base_px, float), lens,
                              {"plane_z_mm": plane_z_mm}, residuals, dict(device or {}),
                              _now_utc())
+
+
+def expected_devices(cfg: dict, cameras=None) -> dict:
+    """``expect_devices`` for :func:`load_calibration` from a loaded config.
+
+    Compares the URLs of the robot and of the named cameras (default: all
+    cameras of the config); a serial is compared only where the config
+    gives one (``serial`` key, optional).
+    """
+    out = {"robot": {"url": cfg.get("robot", {}).get("url")}}
+    cams = cfg.get("cameras", {}) or {}
+    for name in (cameras if cameras is not None else cams):
+        c = cams.get(name, {})
+        out[name] = {"url": c.get("url"), "serial": c.get("serial")}
+    return out

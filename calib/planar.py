@@ -79,6 +79,9 @@ class PlanarFit:
         The same point in the image.
     residuals_mm : ndarray of shape (N,)
         Per view ``|M(p_i) - (t_i + R(a_i) c)|``, outliers included.
+    rotation_centre_std_mm : float
+        1-sigma uncertainty of ``mark_offset_mm`` (largest axis) from the fit's
+        covariance; NaN without rotations (None in :meth:`summary`).
     inliers : ndarray of shape (N,), bool
     outliers : list of dict
         ``{"index", "residual_mm", "angle_deg", "pixel"}`` per rejected view.
@@ -142,7 +145,8 @@ class PlanarFit:
             "rotation_centre_mm": [float(v) for v in self.rotation_centre_mm],
             "rotation_centre_px": [float(v) for v in self.rotation_centre_px],
             "mark_offset_mm": [float(v) for v in self.mark_offset_mm],
-            "rotation_centre_std_mm": self.rotation_centre_std_mm,
+            "rotation_centre_std_mm": (None if not math.isfinite(self.rotation_centre_std_mm)
+                                       else self.rotation_centre_std_mm),
             "max_angle_deg": self.max_angle_deg,
         }
 

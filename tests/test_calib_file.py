@@ -117,3 +117,16 @@ def test_non_finite_parameters_are_refused_at_save(tmp_path):
     with pytest.raises(CalibrationError, match="non-finite"):
         save_calibration(tmp_path / "c.json", calib)
     assert not (tmp_path / "c.json").exists()
+
+
+def test_expected_devices_from_the_config_detect_a_swapped_camera(tmp_path):
+    from calib.calibfile import expected_devices
+    from controller.config import load_config
+    cfg = load_config(None)
+    path = save_calibration(tmp_path / "c.json", _calibration())
+    cfg["robot"]["url"] = "sim://ur"
+    cfg["cameras"]["dp1"]["url"] = "sim://dp1"
+    load_calibration(path, expect_devices=expected_devices(cfg, ["dp1"]))
+    cfg["cameras"]["dp1"]["url"] = "genicam://cam-7"
+    with pytest.raises(CalibrationError, match="dp1 url='sim://dp1'.*genicam://cam-7"):
+        load_calibration(path, expect_devices=expected_devices(cfg, ["dp1"]))
