@@ -194,8 +194,11 @@ def test_heartbeat_stop_freezes_the_plc_heartbeat(emulator, tcp_link):
     assert pm.PlcCommand.decode(tcp_link.read_plc_block()).heartbeat != b
 
 
-def test_dropped_connection_raises_then_reconnects_client_role(emulator, tcp_link):
+def test_dropped_connection_raises_then_reconnects_client_role(emulator):
+    tcp_link = create_device("plc", emulator.url)      # default timeout/retries/backoff
+    tcp_link.open()
     tcp_link.read_plc_block()
+    t_drop = time.monotonic()
     emulator.inject_drop(0.4)
     time.sleep(0.05)
     with pytest.raises(PlcConnectionError):
@@ -208,8 +211,12 @@ def test_dropped_connection_raises_then_reconnects_client_role(emulator, tcp_lin
         except PlcConnectionError:
             assert time.monotonic() < deadline, "never reconnected"
             time.sleep(0.02)
+    tcp_link.close()
     assert pm.PlcCommand.decode(regs).station_ready
     assert tcp_link.reconnects >= 1
+    # back within the refusal + one capped backoff (0.5 s) + slack: far inside the 2 s
+    # heartbeat timeout, so a short drop is survived
+    assert time.monotonic() - t_drop < 0.4 + 0.5 + 0.5
 
 
 def test_dropped_connection_server_role_cycles_continue(served):

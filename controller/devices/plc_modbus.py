@@ -22,7 +22,7 @@ URLs
     ``sim://plc?recipes=1,2&cycles=10&fault_reset=never``.
 
 Options (from config ``[plc]``): ``unit_id`` (1), ``timeout_s`` (0.25),
-``retries`` (1), ``backoff_s`` (0.05), ``backoff_max_s`` (2.0).
+``retries`` (1), ``backoff_s`` (0.05), ``backoff_max_s`` (0.5).
 """
 
 from __future__ import annotations
@@ -258,7 +258,7 @@ class ModbusTcpLink:
 
     def __init__(self, host: str, port: int = 502, *, name: str = "plc", unit_id: int = 1,
                  timeout_s: float = 0.25, retries: int = 1, backoff_s: float = 0.05,
-                 backoff_max_s: float = 2.0, url: str | None = None):
+                 backoff_max_s: float = 0.5, url: str | None = None):
         self.host, self.port, self.name, self.unit_id = host, int(port), name, int(unit_id)
         self.timeout_s, self.retries = float(timeout_s), int(retries)
         self.backoff_s, self.backoff_max_s = float(backoff_s), float(backoff_max_s)
