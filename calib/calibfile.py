@@ -378,3 +378,20 @@ def expected_devices(cfg: dict, cameras=None) -> dict:
         c = cams.get(name, {})
         out[name] = {"url": c.get("url"), "serial": c.get("serial")}
     return out
+
+
+def camera_from_pose(role: str, lens: LensModel, T_base_cam, plane_z_mm: float, *,
+                     device: dict | None = None, method: str = "",
+                     residuals: dict | None = None) -> CameraCalibration:
+    """A camera entry from a 3D calibration (eye-to-hand ``T_base_cam`` + intrinsics).
+
+    Stored as the plane homography of the working plane (model
+    ``homography``) so ``pixel_to_base`` works as for the 2D models; the 3D
+    pose is kept in ``params`` (``T_base_cam``, ``handeye_method``).
+    """
+    from calib.handeye import plane_homography  # local: keeps file I/O free of solvers
+    H = plane_homography(lens.K, T_base_cam, plane_z_mm)
+    params = {"T_base_cam": np.asarray(T_base_cam, float).tolist(), "plane_z_mm": plane_z_mm,
+              "handeye_method": method}
+    return CameraCalibration(role, "homography", H, lens, params, dict(residuals or {}),
+                             dict(device or {}), _now_utc())

@@ -240,3 +240,23 @@ def board_pose(object_points, image_points, K, dist=None) -> np.ndarray:
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, np.asarray(K, float), d, rvec, tvec)
     R, _ = cv2.Rodrigues(rvec)
     return make_T(R, tvec)
+
+
+def plane_homography(K, T_base_cam, plane_z_mm: float) -> np.ndarray:
+    """``H_base_px`` (3x3): ideal pixels -> base xy on the plane ``z = plane_z_mm``.
+
+    For a camera with intrinsics ``K`` and pose ``T_base_cam`` (e.g. from an
+    eye-to-hand calibration, or ``T_base_gripper @ T_gripper_cam`` for an
+    eye-in-hand camera at a known pose).  A base point ``(x, y, z0)`` images
+    at ``K [r1 r2 r3 z0 + t] [x y 1]^T`` with ``[R | t] = T_cam_base``; the
+    inverse of that matrix maps pixels back onto the plane.  Pixels are those
+    of the ideal camera (``calib.lens.undistort_px``).
+    """
+    T_cb = inv_T(np.asarray(T_base_cam, float))
+    R, t = T_cb[:3, :3], T_cb[:3, 3]
+    H_px_base = np.asarray(K, float) @ np.column_stack([R[:, 0], R[:, 1],
+                                                        R[:, 2] * float(plane_z_mm) + t])
+    if abs(np.linalg.det(H_px_base)) < 1e-12:
+        raise CalibrationError("the camera looks along the working plane: no plane mapping")
+    H = np.linalg.inv(H_px_base)
+    return H / H[2, 2]

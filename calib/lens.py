@@ -43,7 +43,7 @@ class LensModel:
             raise CalibrationError(f"lens model has K of shape {K.shape} and {dist.size} "
                                    "distortion terms")
         return cls(K, dist, (int(d["image_size_wh"][0]), int(d["image_size_wh"][1])),
-                   float(d.get("rms_px", float("nan"))))
+                   float("nan") if d.get("rms_px") is None else float(d["rms_px"]))
 
 
 def undistort_px(lens: LensModel | None, pts_px) -> np.ndarray:

@@ -62,3 +62,28 @@ def test_calibrate_refuses_bad_inputs_with_clear_errors():
         calibrate_hand_eye(sc.T_base_gripper, sc.T_cam_target[:3])
     with pytest.raises(CalibrationError, match="setup"):
         calibrate_hand_eye(sc.T_base_gripper, sc.T_cam_target, setup="eye_on_wall")
+
+
+def test_eye_to_hand_result_maps_pixels_onto_the_working_plane(tmp_path):
+    import cv2
+
+    from calib.calibfile import Calibration, camera_from_pose, load_calibration, save_calibration
+    from calib.handeye import inv_T
+    from calib.lens import LensModel
+    sc = simulate_hand_eye("eye_to_hand", np.random.default_rng(7), near_180=True)
+    res = calibrate_hand_eye(sc.T_base_gripper, sc.T_cam_target, setup="eye_to_hand")
+    K = np.array([[2400.0, 0, 1024], [0, 2400.0, 768], [0, 0, 1]])
+    lens = LensModel(K, np.array([-0.02, 0.0, 0.0, 0.0, 0.0]), (2048, 1536))
+    cam = camera_from_pose("drip", lens, res.T, 20.0, method="shah")
+    path = save_calibration(tmp_path / "c.json", Calibration({"drip": cam}))
+    cal = load_calibration(path)
+    rng = np.random.default_rng(7)
+    pts = np.column_stack([rng.uniform(450, 750, 20), rng.uniform(-150, 150, 20),
+                           np.full(20, 20.0)])
+    T_cb = inv_T(sc.T_true)
+    rvec, _ = cv2.Rodrigues(T_cb[:3, :3])
+    px, _ = cv2.projectPoints(pts, rvec, T_cb[:3, 3], K, lens.dist)
+    got = cal.pixels_to_base("drip", px.reshape(-1, 2))
+    # error = the hand-eye error (~0.2-0.4 mm at 1 m), far below the 2 mm pick tolerance
+    assert np.max(np.linalg.norm(got - pts[:, :2], axis=1)) < 1.0
+    assert cal.drip_pixel_to_base(*px.reshape(-1, 2)[0]) == pytest.approx(tuple(got[0]))
