@@ -62,8 +62,8 @@ def test_dashboard_answers_like_polyscope(emu):
                          "is in remote control", "get serial number", "no such command")
     assert replies[0].startswith("Connected: Universal Robots Dashboard Server")
     assert "5.15.0" in replies[1]
-    assert replies[2:7] == ["Robotmode: RUNNING", "Safetystatus: NORMAL",
-                            "Program running: false", "true", replies[6]]
+    assert replies[2:6] == ["Robotmode: RUNNING", "Safetystatus: NORMAL",
+                            "Program running: false", "true"]
     assert replies[6].isdigit() and replies[7].startswith("could not understand")
 
 
