@@ -117,6 +117,33 @@ def bench_mapping(trials: int, rng) -> tuple[list[str], dict]:
     return rows, figures
 
 
+def _circumcentre(a, b, c) -> np.ndarray:
+    d = 2 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]))
+    ux = ((a @ a) * (b[1] - c[1]) + (b @ b) * (c[1] - a[1]) + (c @ c) * (a[1] - b[1])) / d
+    uy = ((a @ a) * (c[0] - b[0]) + (b @ b) * (a[0] - c[0]) + (c @ c) * (b[0] - a[0])) / d
+    return np.array([ux, uy])
+
+
+def bench_centre_method(trials: int, rng) -> list[str]:
+    """Least squares with the commanded angles vs the circumcentre of -a, 0, +a."""
+    rows = []
+    for a in (1.0, 10.0):
+        ls, cc = [], []
+        for _ in range(trials):
+            cam, centre = _camera("dp1")
+            plan = grid_poses(centre, 20.0, 3, (-a, a), rotate_at="centre")
+            px, tcp, ang = simulate_views(cam, plan, TARGET_MARK, rng, noise_px=NOISE_PX,
+                                          robot_sigma_mm=SIGMA_MM)
+            fit = fit_planar_mapping(px, tcp, ang)
+            ls.append(float(np.linalg.norm(fit.mark_offset_mm - TARGET_MARK)))
+            At = fit_planar_mapping(px[:9], tcp[:9]).A_base_px  # translation-only map
+            q = apply_affine(At, px[[9, 0, 10]])
+            c_est = tcp[0] - _circumcentre(*q)
+            cc.append(float(np.linalg.norm(c_est - TARGET_MARK)))
+        rows.append(f"| +-{a:g} deg at the centre | {_stats(ls)} | {_stats(cc)} |")
+    return rows
+
+
 def bench_outlier(trials: int, rng) -> list[str]:
     rows = []
     for name in CAMERAS:
@@ -204,6 +231,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(7)
     t0 = time.perf_counter()
     map_rows, figs = bench_mapping(args.trials, rng)
+    centre_rows = bench_centre_method(args.trials, rng)
     out_rows = bench_outlier(args.trials, rng)
     pose_rows = bench_plate_pose(args.trials, rng)
     he_rows = bench_handeye(args.handeye_trials, rng)
@@ -227,6 +255,10 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|---|", *map_rows, "",
         f"Default sequence, worst camera: truth error p95 {te_p95:.4f} mm, rotation-centre "
         f"error p95 {ce_p95:.4f} mm.", "",
+        "### Rotation centre: least squares with the commanded angles vs circumcentre "
+        "(3x3 grid + -a/+a at the centre, mark 14.6 mm off axis; error in mm)", "",
+        "| rotations | least squares, commanded angles (used) | circumcentre of 3 points |",
+        "|---|---|---|", *centre_rows, "",
         "### One bad detection (9 px) among the views (target: rejected and reported)", "",
         "| camera | rejected = the bad view, reported | truth error, robust (mm) | "
         "truth error, plain least squares (mm) |", "|---|---|---|---|", *out_rows, "",
