@@ -105,6 +105,8 @@ class CellController(JobsMixin):
         self._next_robot_check = 0.0
         self._calibrated, self._calib_msg = False, ""
         self._stop = threading.Event()
+        self._wake = threading.Event()   # a worker finished: poll now, not at the next tick
+        self._soon = False               # the next poll 5 ms after this one (DONE after results)
         self._thread: threading.Thread | None = None
         self.state_log: list[tuple[float, str]] = []
         self.max_tick_s = 0.0
@@ -124,6 +126,7 @@ class CellController(JobsMixin):
 
     def stop(self, timeout_s: float = 5.0) -> None:
         self._stop.set()
+        self._wake.set()
         if self.worker is not None and not self.worker.done:
             self.worker.token.cancel("controller stopped")
             self.worker.join(timeout_s)
@@ -142,11 +145,16 @@ class CellController(JobsMixin):
                 self._fault(9, f"internal error in the PLC loop: {type(exc).__name__}: {exc}")
             self.max_tick_s = max(self.max_tick_s, time.monotonic() - t0)
             next_t += self.poll_s
+            if self._soon:
+                self._soon = False
+                next_t = time.monotonic() + 0.005
             delay = next_t - time.monotonic()
             if delay < -self.poll_s:
                 next_t = time.monotonic()
                 delay = 0.0
-            self._stop.wait(max(0.0, delay))
+            if self._wake.wait(max(0.0, delay)):
+                self._wake.clear()
+                next_t = time.monotonic()
 
     # -- one poll ------------------------------------------------------------------------
     def tick(self) -> None:
@@ -201,7 +209,7 @@ class CellController(JobsMixin):
             self._enter("stop")
             return
         if self.worker is None:
-            self.worker = Worker("reset", self._reset_job).start()
+            self.worker = Worker("reset", self._reset_job, self._wake.set).start()
             return
         if self.worker.done:
             err = self.worker.result.error
@@ -256,6 +264,7 @@ class CellController(JobsMixin):
                 return
             self._stage_results(self.worker.result.value)
             self._enter("complete")
+            self._soon = True
 
     def _in_Holding(self, now: float) -> None:
         if self.worker.token.held or self.worker.done:
@@ -311,7 +320,7 @@ class CellController(JobsMixin):
             log.warning("FAULT_RESET ignored: PLC heartbeat/link not healthy")
             return
         self._enter("clear")
-        self.worker = Worker("clear", self._clear_job).start()
+        self.worker = Worker("clear", self._clear_job, self._wake.set).start()
 
     def _in_Clearing(self, now: float) -> None:
         if not self.worker.done:

@@ -118,9 +118,10 @@ class JobsMixin:
             self.ctx = ctx
             outcome = recipe.run(ctx)
             outcome.motion_s = ctx.motion.motion_s
+            outcome.extra["dwell_s"] = round(ctx.motion.dwell_s, 4)
             return outcome
 
-        self.worker = Worker("cycle", job).start()
+        self.worker = Worker("cycle", job, self._wake.set).start()
         self._enter("start")
 
     def _log_cycle_end(self, c) -> None:

@@ -78,6 +78,7 @@ class Motion:
         self.poll_s = poll_s
         self.arrive_mm, self.arrive_deg = arrive_mm, arrive_deg
         self.motion_s = 0.0          # time spent in moves (for the cycle-time breakdown)
+        self.dwell_s = 0.0           # vacuum / settle dwells
         self.moves_sent = 0
 
     # -- checks (nothing is sent) -------------------------------------------------------
@@ -149,8 +150,16 @@ class Motion:
 
     def vacuum(self, on: bool, settle_s: float = 0.0) -> None:
         self.token.check()
+        t0 = time.monotonic()
         self.robot.set_digital_out(self.vacuum_do, bool(on))
         self.token.sleep(settle_s)
+        self.dwell_s += time.monotonic() - t0
+
+    def dwell(self, seconds: float) -> None:
+        """A settle time (counted apart from motion and vision)."""
+        t0 = time.monotonic()
+        self.token.sleep(seconds)
+        self.dwell_s += time.monotonic() - t0
 
     def holding(self) -> bool:
         return bool(self.robot.get_digital_out(self.vacuum_do))

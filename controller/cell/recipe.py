@@ -77,8 +77,10 @@ class Recipe:
         """The calibration file this product needs (default: the cell's)."""
         return store.path_for("")
 
-    def prepare(self, cfg: dict) -> None:
-        """Check config and load models before the first cycle (raise CellError)."""
+    def prepare(self, cfg: dict) -> list[str]:
+        """Check config (raise ConfigError) and load models before the first cycle;
+        returns what is not ready yet (a cycle of that recipe will then fault)."""
+        return []
 
     # -- the run ------------------------------------------------------------------------------
     def run(self, ctx: CycleContext) -> CycleOutcome:
@@ -110,6 +112,10 @@ class Recipe:
             self.trigger(trigger)
         if ctx.ng is None:
             ctx.outcome.result_code = 1
+        step_s: dict[str, float] = {}
+        for rec in ctx.steps:
+            step_s[rec.name] = step_s.get(rec.name, 0.0) + rec.t_end - rec.t_start
+        ctx.outcome.extra["step_s"] = {k: round(v, 4) for k, v in step_s.items()}
         return ctx.outcome
 
     def return_held_part(self, ctx: CycleContext) -> None:

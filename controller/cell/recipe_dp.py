@@ -34,7 +34,7 @@ from controller.cell.models import ModelCache
 from controller.cell.motion import pose_from_config, pose_with_z
 from controller.cell.recipe import CycleContext, Recipe
 from controller.cell.runtime import CycleNg
-from controller.errors import ConfigError
+from controller.errors import ConfigError, ModelError
 
 log = logging.getLogger(__name__)
 
@@ -78,8 +78,8 @@ class DpRecipe(Recipe):
     def calibration_path(self, cfg: dict, product: str, store):
         return store.path_for(cfg["dp"]["products"][product].get("calibration", ""))
 
-    def prepare(self, cfg: dict) -> None:
-        """Check every product: cameras configured, corner geometry, models load."""
+    def prepare(self, cfg: dict) -> list[str]:
+        """Check every product (ConfigError); returns the models that do not load yet."""
         if not cfg["dp"]["products"]:
             raise ConfigError("no products configured", key="dp.products")
         for key, pc in cfg["dp"]["products"].items():
@@ -90,8 +90,15 @@ class DpRecipe(Recipe):
                 if cam not in cfg["cameras"]:
                     raise ConfigError(f"camera {cam!r} is not configured in [cameras]",
                                       key=f"dp.products.{key}.cameras.{cam}")
+        problems = []
+        for key, pc in cfg["dp"]["products"].items():
+            for cam, cc in pc["cameras"].items():
                 for which in ("plate_model", "target_model"):
-                    self.models.corner(cfg, cc[which])
+                    try:
+                        self.models.corner(cfg, cc[which])
+                    except ModelError as exc:
+                        problems.append(f"dp product {key}: {exc}")
+        return problems
 
     # -- helpers ---------------------------------------------------------------------------------
     def _product(self, ctx: CycleContext) -> dict:
@@ -222,7 +229,7 @@ class DpRecipe(Recipe):
         n = ctx.state["iterations"] + 1
         ctx.motion.move_l(goal, va, a, correction_from=tcp, what=f"alignment move {n}")
         ctx.state["iterations"] = n
-        ctx.token.sleep(float(dp["settle_s"]))
+        ctx.motion.dwell(float(dp["settle_s"]))
         return "next"
 
     def do_place(self, ctx: CycleContext) -> str:

@@ -28,7 +28,7 @@ from controller.cell.models import ModelCache
 from controller.cell.motion import pose_from_config, pose_with_z
 from controller.cell.recipe import CycleContext, Recipe
 from controller.cell.runtime import CycleNg
-from controller.errors import ConfigError
+from controller.errors import ConfigError, ModelError
 
 log = logging.getLogger(__name__)
 
@@ -64,11 +64,16 @@ class DripRecipe(Recipe):
     def known_products(self, cfg: dict) -> list[str]:
         return [str(p) for p in self.PRODUCTS]
 
-    def prepare(self, cfg: dict) -> None:
+    def prepare(self, cfg: dict) -> list[str]:
+        """Check the config (ConfigError); returns the model problems (loaded per cycle)."""
         cam = cfg["drip"]["camera"]
         if cam not in cfg["cameras"]:
             raise ConfigError(f"camera {cam!r} is not configured in [cameras]", key="drip.camera")
-        self.models.drip(cfg, cfg["drip"]["model"])
+        try:
+            self.models.drip(cfg, cfg["drip"]["model"])
+        except ModelError as exc:
+            return [f"drip: {exc}"]
+        return []
 
     def _speeds(self, ctx):
         d = ctx.cfg["drip"]
@@ -85,7 +90,7 @@ class DripRecipe(Recipe):
         d = ctx.cfg["drip"]
         if ctx.light is not None:
             ctx.light.set_level(int(d["light_channel"]), int(d["light_level"]))
-        ctx.token.sleep(float(d["light_settle_s"]))
+        ctx.motion.dwell(float(d["light_settle_s"]))
         return "next"
 
     def do_grab(self, ctx: CycleContext) -> str:

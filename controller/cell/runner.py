@@ -29,6 +29,15 @@ log = logging.getLogger(__name__)
 RECIPE_NUMBERS = {"dp": 1, "drip": 2}
 
 
+class _NullStream:
+    def write(self, text: str) -> int:
+        log.info("wizard: %s", text.rstrip())
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
 def sim_schemes(cfg: dict) -> bool:
     urls = [cfg["plc"]["url"], cfg["robot"]["url"], cfg["light"]["url"]] + \
         [c["url"] for c in cfg["cameras"].values()]
@@ -82,12 +91,15 @@ class CellRun:
     seed : int - simulated cell seed.
     inject : InjectionPlan or None.
     sim_options : extra keyword arguments of SimCell (noise_mm, world, ...).
+    products : PRODUCT numbers the embedded PLC emulator cycles through.
+    wizard_stream : where the --auto wizard prints (default: the log).
     """
 
     def __init__(self, cfg: dict, *, recipe: str | None = None, cycles: int | None = None,
                  seed: int = 7, inject=None, sim_options: dict | None = None,
-                 products: tuple[int, ...] = (0,)):
+                 products: tuple[int, ...] = (0,), wizard_stream=None):
         self.cfg_in = cfg
+        self.wizard_stream = wizard_stream
         self.recipe = recipe
         self.cycles = cycles
         self.seed = seed
@@ -144,15 +156,17 @@ class CellRun:
         missing = [p for p in paths if not p.exists()]
         if not missing:
             return
-        try:
-            from controller import wizard
-        except ImportError:
-            raise CellError(f"no calibration ({', '.join(map(str, missing))}) and the "
-                            "calibration wizard is not available; run `cellctl calibrate`") \
-                from None
+        from controller.wizard import Prompter, Wizard
         log.warning("no calibration: running the calibration wizard (--auto) in the simulated "
                     "cell")
-        wizard.auto_calibrate(cfg, self.sim)
+        for key, pc in cfg["dp"]["products"].items():
+            path = resolve_path(cfg, pc.get("calibration") or cfg["cell"]["calibration"])
+            if path in missing:
+                summary = Wizard(cfg, Prompter(auto=True, stream=self.wizard_stream or _NullStream()), product=key).run()
+                if not summary.get("written"):
+                    raise CellError(f"the calibration wizard did not write {path}: "
+                                    f"{summary.get('cameras')}")
+                missing.remove(path)
 
     def stop(self) -> None:
         if self.session is not None:

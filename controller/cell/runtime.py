@@ -112,8 +112,10 @@ class JobResult:
 class Worker:
     """One job (a cycle, a reset, a clear) in its own daemon thread."""
 
-    def __init__(self, name: str, func: Callable[[CancelToken], Any]):
+    def __init__(self, name: str, func: Callable[[CancelToken], Any],
+                 on_done: Callable[[], Any] | None = None):
         self.name = name
+        self._on_done = on_done
         self.token = CancelToken()
         self.result = JobResult()
         self._func = func
@@ -133,6 +135,8 @@ class Worker:
             self.result.error = exc
         finally:
             self.result.t_end = time.monotonic()
+            if self._on_done is not None:
+                self._on_done()
 
     @property
     def done(self) -> bool:

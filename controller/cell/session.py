@@ -79,9 +79,12 @@ class CellSession:
     def _start(self) -> None:
         cfg = self.cfg
         recipes = self.recipes or build_recipes(cfg)
+        self.problems = []
         if self.prepare:
             for r in recipes.values():
-                r.prepare(cfg)
+                self.problems += r.prepare(cfg)
+            for msg in self.problems:
+                log.warning("not ready: %s", msg)
         r = cfg["robot"]
         self.robot = self._open("robot", r["url"], "robot",
                                 workspace_min_mm=r["workspace_min_mm"],

@@ -82,7 +82,7 @@ def run(args) -> int:
         from controller.errors import ConfigError
         raise ConfigError("--cycles must be >= 1", key="--cycles")
     run_ = CellRun(cfg, recipe=args.recipe, cycles=args.cycles, seed=args.seed, inject=plan,
-                   products=(args.product,))
+                   products=(args.product,), wizard_stream=sys.stderr)
     interrupted = False
     cleared = True
     with run_:
