@@ -95,22 +95,34 @@ def overlapping_pairs(model: DripModel, matches: list[Match], grow_px: int = 3,
 
 
 def _inside(polys, pts: np.ndarray, margin_px: float) -> np.ndarray:
-    """Points inside any of ``polys`` by at least ``margin_px`` (signed distance)."""
+    """Points inside the union of ``polys`` by at least ``margin_px`` (negative:
+    within ``-margin_px`` outside it), by rasterising the union on its bounding box."""
+    lo, hi = _bounds(polys)
+    m = int(abs(margin_px)) + 2
+    x0, y0 = int(np.floor(lo[0])) - m, int(np.floor(lo[1])) - m
+    w, h = int(np.ceil(hi[0])) + m - x0 + 1, int(np.ceil(hi[1])) + m - y0 + 1
+    mask = _polys_mask(polys, x0, y0, w, h)
+    r = int(round(abs(margin_px)))
+    if r > 0:
+        ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        mask = cv2.erode(mask, ker) if margin_px > 0 else cv2.dilate(mask, ker)
+    xi = np.rint(pts[:, 0] - x0).astype(np.int64)
+    yi = np.rint(pts[:, 1] - y0).astype(np.int64)
+    ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h) & np.isfinite(pts).all(1)
     out = np.zeros(len(pts), bool)
-    for poly in polys:
-        c = poly.astype(np.float32).reshape(-1, 1, 2)
-        lo, hi = poly.min(0) - abs(margin_px) - 1, poly.max(0) + abs(margin_px) + 1
-        cand = np.nonzero(~out & np.all((pts >= lo) & (pts <= hi), 1))[0]
-        for k in cand:
-            if cv2.pointPolygonTest(c, (float(pts[k, 0]), float(pts[k, 1])), True) >= margin_px:
-                out[k] = True
+    out[ok] = mask[yi[ok], xi[ok]] > 0
     return out
 
 
 # -- ours: the intersection judge ----------------------------------------------------
 def judge_intersection(model: DripModel, matches: list[Match], min_points: int = 8,
-                       lower_ratio: float = 0.55, self_ratio: float = 0.42):
+                       lower_ratio: float = 0.55, self_ratio: float = 0.42,
+                       min_cover_px: int = 150):
     """Layer per match by the intersection judge.
+
+    A pair whose fitted outlines share fewer than ``min_cover_px`` pixels (a tube
+    tip resting on a tube tip) leaves both parts pickable: the same definition
+    as the scene renderer's ground truth (mocks.drip_scene.COVER_MIN_PX).
 
     Returns
     -------
@@ -120,6 +132,8 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
     n = len(matches)
     polys = [footprint_polys(model, m) for m in matches]
     pairs = overlapping_pairs(model, matches)
+    real = {(i, j) for i, j, _ in overlapping_pairs(model, matches, grow_px=0,
+                                                    min_px=min_cover_px)}
     neighbours = {i: set() for i in range(n)}
     for i, j, _ in pairs:
         neighbours[i].add(j)
@@ -174,6 +188,10 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
             details[j]["pairs"].append((i, None))
             continue
         lo, hi = (i, j) if i_low else (j, i)
+        if (i, j) not in real:
+            details[i]["pairs"].append((j, "touching", ri, rj))
+            details[j]["pairs"].append((i, "touching", rj, ri))
+            continue
         lower[lo] = True
         s_hi = 0.5 + 0.5 * min(1.0, conf)
         score[hi] = min(score[hi], s_hi)
@@ -184,7 +202,13 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
     for i, m in enumerate(matches):
         if lower[i]:
             continue
-        blurred = _diffused_cluster(m.extra["pts"], m.extra["crisp"], base[i], self_ratio)
+        # only points whose position is trusted: the body, and tube segments fitted well
+        trust = ~m.extra.get("is_tube", np.zeros(len(base[i]), bool))
+        if "tube_seg" in m.extra:
+            ts = np.asarray(m.extra["tube_scores"])
+            trust = trust | (m.extra["is_tube"] & (ts[m.extra["tube_seg"]] >= 0.6))
+        b = np.where(trust, base[i], np.nan)
+        blurred = _diffused_cluster(m.extra["pts"], m.extra["crisp"], b, self_ratio)
         if blurred:
             lower[i] = True
             score[i] = min(score[i], 0.25)

@@ -137,8 +137,8 @@ def locate_drip(model: DripModel, image: np.ndarray):
     for g in grp:
         fg[labels == g.label] = 255
     fg = cv2.dilate(fg, np.ones((5, 5), np.uint8))
-    keep = fg[exy[:, 1], exy[:, 0]] > 0
-    exy, eb = exy[keep], eb[keep]
+    # all edges vote (a backlit conveyor has few edges besides the parts'); the
+    # groups only bound the number of matches (Eq. 8)
     acc, angles = M.hough_votes(exy, eb, L3["pts"], L3["dirs"], pyr.g3.shape,
                                 P["angle_step_coarse_deg"])
     K3 = len(L3["pts"])
@@ -149,11 +149,12 @@ def locate_drip(model: DripModel, image: np.ndarray):
     scored = []
     for (x, y, a, v) in cands:
         pose = np.array([2 * x + 0.5, 2 * y + 0.5, a])
-        cand = M.grid(pose, [-3, -1.5, 0, 1.5, 3], [-6, -3, 0, 3, 6])
+        cand = M.grid(pose, [-4.5, -3, -1.5, 0, 1.5, 3, 4.5], [-6, -3, 0, 3, 6])
         sc = M.score_poses(ux2, uy2, L2["pts"][::2], L2["dirs"][::2], cand,
                            greediness=P["greediness"], min_score=P["min_score"] * 0.8)
         k = int(np.argmax(sc))
         if sc[k] < 0.6 * P["min_score"]:
+            log.debug("peak (%.0f, %.0f, %.0f) scores only %.2f at 1/4", 8 * x, 8 * y, a, sc[k])
             continue
         best, bs, bscale = cand[k], -1.0, 1.0
         for sc_ in (0.96, 1.0, 1.04):
@@ -164,6 +165,7 @@ def locate_drip(model: DripModel, image: np.ndarray):
         best, s = M.hill_climb(ux2, uy2, L2["pts"], L2["dirs"], best,
                                [([-0.4, 0, 0.4], [-0.7, 0, 0.7])], scale=bscale)
         scored.append((s, best, bscale))
+        log.debug("peak (%.0f, %.0f, %.0f) -> %s score %.2f", 8 * x, 8 * y, a, best.round(1), s)
     scored.sort(key=lambda t: -t[0])
     accepted: list[tuple[float, np.ndarray, int, float]] = []
     used = {}
@@ -173,8 +175,11 @@ def locate_drip(model: DripModel, image: np.ndarray):
         gy3 = int(np.clip(pose[1] / 8, 0, labels.shape[0] - 1))
         lab = int(labels[gy3, gx3])
         if any(chamber_overlap(model, pose, q) > P["max_overlap"] for _, q, _, _ in accepted):
+            log.debug("candidate %s (%.2f) overlaps an accepted match", pose.round(1), s)
             continue
         if lab in n_max and used.get(lab, 0) >= n_max[lab]:
+            log.debug("candidate %s (%.2f): group %d has its N=%d matches", pose.round(1), s,
+                      lab, n_max[lab])
             continue
         used[lab] = used.get(lab, 0) + 1
         accepted.append((s, pose, lab, scl))
@@ -280,7 +285,8 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
                         "pts": np.concatenate([img_pts, t_pts]),
                         "crisp": np.concatenate([crisp, t_crisp]),
                         "is_tube": np.r_[np.zeros(len(img_pts), bool), np.ones(len(t_pts), bool)],
-                        "labels": labels, "fp_polys": polys, "tube_scores": t_scores})
+                        "labels": labels, "fp_polys": polys, "tube_scores": t_scores,
+                        "tube_seg": np.r_[np.zeros(len(img_pts), np.int8), model.tubes["seg"]]})
 
 
 def _rot_about(q: np.ndarray, piv: np.ndarray, deg: float) -> np.ndarray:

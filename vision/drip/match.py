@@ -44,6 +44,9 @@ def gradients(gray: np.ndarray, sigma: float = 1.0, mag_min: float = 4.0):
     dy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
     mag = cv2.magnitude(dx, dy)
     inv = np.where(mag >= mag_min, 1.0 / np.maximum(mag, 1e-6), 0.0).astype(np.float32)
+    # a zero border: points outside the image (clipped onto it) score nothing
+    inv[0, :] = inv[-1, :] = 0.0
+    inv[:, 0] = inv[:, -1] = 0.0
     return dx * inv, dy * inv, mag
 
 
@@ -85,28 +88,29 @@ def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min
     blocks = np.array_split(np.arange(K), 4) if greediness > 0 and min_score > 0 else [np.arange(K)]
     f = (1 - greediness * min_score) / (1 - min_score) if min_score < 1 else 1.0
     done = 0
+    uxf, uyf = ux.ravel(), uy.ravel()
+    base = base.astype(np.float32, copy=False)
+    dirs = dirs.astype(np.float32, copy=False)
+    c32, s32 = c.astype(np.float32), s.astype(np.float32)
     for blk in blocks:
         if len(alive) == 0:
             break
         bx, by = base[blk, 0], base[blk, 1]
         dxt, dyt = dirs[blk, 0], dirs[blk, 1]
-        ca, sa = c[alive][:, None], s[alive][:, None]
-        px = poses[alive, 0][:, None] - offset[0]
-        py = poses[alive, 1][:, None] - offset[1]
+        ca, sa = c32[alive][:, None], s32[alive][:, None]
+        px = (poses[alive, 0] - offset[0]).astype(np.float32)[:, None]
+        py = (poses[alive, 1] - offset[1]).astype(np.float32)[:, None]
         if pivot is not None:
-            px = px + pivot[0]
-            py = py + pivot[1]
-        X = px + ca * bx - sa * by
-        Y = py + sa * bx + ca * by
-        xi = np.rint(X).astype(np.int32)
-        yi = np.rint(Y).astype(np.int32)
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-        xi = np.clip(xi, 0, w - 1)
-        yi = np.clip(yi, 0, h - 1)
-        tx = ca * dxt - sa * dyt
-        ty = sa * dxt + ca * dyt
-        val = (ux[yi, xi] * tx + uy[yi, xi] * ty) * ok
-        total[alive] += val.sum(1)
+            px = px + np.float32(pivot[0])
+            py = py + np.float32(pivot[1])
+        xi = np.clip(np.rint(px + ca * bx - sa * by), 0, w - 1).astype(np.int32)
+        yi = np.clip(np.rint(py + sa * bx + ca * by), 0, h - 1).astype(np.int32)
+        idx = yi * np.int32(w) + xi
+        gx = np.take(uxf, idx)
+        gy = np.take(uyf, idx)
+        # <g, R d> = ca (gx dx + gy dy) + sa (gy dx - gx dy)
+        val = ca * (gx * dxt + gy * dyt) + sa * (gy * dxt - gx * dyt)
+        total[alive] += val.sum(1, dtype=np.float64)
         done += len(blk)
         if len(blocks) > 1 and done < K:
             j = done / K
@@ -228,37 +232,33 @@ def edge_pixels(gray: np.ndarray, mask: np.ndarray | None, lo: float, hi: float)
 
 
 def peaks(acc: np.ndarray, angles: np.ndarray, min_votes: float, radius: int, max_n: int):
-    """Local maxima of the accumulator: list of (x, y, angle_deg, votes), best first."""
-    a = acc.copy()
-    a[1:] += 0.5 * acc[:-1]
-    a[:-1] += 0.5 * acc[1:]
-    a[0] += 0.5 * acc[-1]
-    a[-1] += 0.5 * acc[0]
-    T, h, w = a.shape
-    sm = cv2.GaussianBlur(a.reshape(T * h, w), (0, 0), 0.8).reshape(T, h, w)
-    best_t = np.argmax(sm, 0)
-    best = np.take_along_axis(sm, best_t[None], 0)[0]
+    """Local maxima of the accumulator: list of (x, y, angle_deg, votes), best first.
+
+    Positions come from the maximum over angles (smoothed in x, y); the angle of
+    each from the votes of its 3x3 neighbourhood, smoothed over neighbouring
+    angles and interpolated.  For each place the best pose turned by >= 60 deg
+    is added too (a part matched backwards can win the vote, never the score).
+    """
+    T, h, w = acc.shape
+    mx = cv2.GaussianBlur(acc.max(0), (0, 0), 0.8)
     k = 2 * radius + 1
-    dil = cv2.dilate(best, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    ys, xs = np.nonzero((best >= dil) & (best >= min_votes))
-    v = best[ys, xs]
-    order = np.argsort(-v)[:max_n]
+    dil = cv2.dilate(mx, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    ys, xs = np.nonzero((mx >= dil) & (mx >= min_votes))
+    order = np.argsort(-mx[ys, xs])[:max_n]
+    step = angles[1] - angles[0] if len(angles) > 1 else 360.0
     out = []
     for j in order:
-        y, x = ys[j], xs[j]
-        t = best_t[y, x]
-        # parabolic angle interpolation across neighbouring slices
-        vm, v0, vp = sm[(t - 1) % T, y, x], sm[t, y, x], sm[(t + 1) % T, y, x]
+        y, x = int(ys[j]), int(xs[j])
+        col = acc[:, max(0, y - 1):y + 2, max(0, x - 1):x + 2].reshape(T, -1).sum(1) / 3.0
+        col = col + 0.5 * np.roll(col, 1) + 0.5 * np.roll(col, -1)
+        t = int(np.argmax(col))
+        vm, v0, vp = col[(t - 1) % T], col[t], col[(t + 1) % T]
         den = vm - 2 * v0 + vp
         dt = 0.5 * (vm - vp) / den if den < 0 else 0.0
-        step = angles[1] - angles[0] if len(angles) > 1 else 360.0
-        out.append((float(x), float(y), float(angles[t] + dt * step), float(v[j])))
-        # the best pose turned by at least 60 deg at the same place (e.g. the part
-        # matched backwards wins the vote but loses the fine score)
-        col = sm[:, y, x]
+        out.append((float(x), float(y), float(angles[t] + dt * step), float(mx[y, x])))
         far = np.abs((np.arange(T) - t + T / 2) % T - T / 2) * step >= 60
         if far.any():
             t2 = int(np.argmax(np.where(far, col, -1)))
-            if col[t2] >= min_votes:
-                out.append((float(x), float(y), float(angles[t2]), float(col[t2])))
+            if col[t2] >= 0.5 * v0:
+                out.append((float(x), float(y), float(angles[t2]), float(mx[y, x]) * col[t2] / v0))
     return out
