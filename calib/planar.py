@@ -381,7 +381,8 @@ def grid_poses(center_pose: Pose, span_mm: float | tuple[float, float], n: int =
     Parameters
     ----------
     center_pose : Pose
-        The reference pose (mark near the image centre); returned first.
+        The reference pose (mark near the image centre); returned first
+        (for an even ``n`` in addition to the ``n x n`` grid).
     span_mm : float or (float, float)
         Full width of the grid in base x and y (e.g. 20 -> +-10 mm).
     n : int
@@ -412,10 +413,11 @@ def grid_poses(center_pose: Pose, span_mm: float | tuple[float, float], n: int =
     for fy in np.linspace(-0.5, 0.5, n):
         for fx in np.linspace(-0.5, 0.5, n):
             grid.append(rotate_about_base_z(center_pose, 0.0, (0.0, 0.0), fx * sx, fy * sy))
-    # the centre first: it is the reference view of the fit
-    centre = min(range(len(grid)), key=lambda i: abs(grid[i].x_mm - center_pose.x_mm)
-                 + abs(grid[i].y_mm - center_pose.y_mm))
-    grid.insert(0, grid.pop(centre))
+    # the centre first: it is the reference view of the fit (an even n has no
+    # grid point there, so the centre pose is added)
+    if n % 2:
+        grid.pop(len(grid) // 2)
+    grid.insert(0, center_pose)
     out = [PlannedPose(g, 0.0, "grid") for g in grid]
     c = None if mark_offset_mm is None else np.asarray(mark_offset_mm, dtype=float).reshape(2)
     for a in angles_deg:

@@ -111,6 +111,8 @@ def test_grid_poses_are_a_centred_grid_then_rotations_about_the_tcp():
     plan = grid_poses(CENTRE, (20.0, 10.0), 3, (-2.0, 2.0), rotate_at="centre")
     assert len(plan) == 11 and plan[0].pose == CENTRE
     assert len(grid_poses(CENTRE, 20.0, 3, (-2.0, 2.0))) == 27
+    even = grid_poses(CENTRE, 30.0, 4, ())
+    assert len(even) == 17 and even[0].pose == CENTRE
     xs = sorted({round(p.pose.x_mm - CENTRE.x_mm, 6) for p in plan})
     ys = sorted({round(p.pose.y_mm - CENTRE.y_mm, 6) for p in plan})
     assert xs == [-10.0, 0.0, 10.0] and ys == [-5.0, 0.0, 5.0]
