@@ -253,7 +253,7 @@ class CellRun:
         return self.controller.state not in ("Aborting", "Aborted", "Clearing")
 
 
-def _pct(vals, q):
+def percentile(vals, q):
     vals = sorted(v for v in vals if v is not None and not math.isnan(v))
     if not vals:
         return None
@@ -272,13 +272,13 @@ def summary(records: list[RunRecord]) -> dict:
         "cycles": len(records), "ok": len(ok),
         "ng": sum(r.result == "ng" for r in records),
         "fault": sum(r.result == "fault" for r in records),
-        "cycle_s_median": _pct([r.cycle_s for r in records], 0.5),
-        "cycle_s_p95": _pct([r.cycle_s for r in records], 0.95),
+        "cycle_s_median": percentile([r.cycle_s for r in records], 0.5),
+        "cycle_s_p95": percentile([r.cycle_s for r in records], 0.95),
         "iterations_median": statistics.median([r.iterations for r in dp_ok]) if dp_ok else None,
-        "residual_mm_median": _pct([r.residual_mm for r in dp_ok], 0.5),
-        "residual_mm_p95": _pct([r.residual_mm for r in dp_ok], 0.95),
-        "true_residual_mm_median": _pct(true_res, 0.5),
-        "true_residual_mm_p95": _pct(true_res, 0.95),
+        "residual_mm_median": percentile([r.residual_mm for r in dp_ok], 0.5),
+        "residual_mm_p95": percentile([r.residual_mm for r in dp_ok], 0.95),
+        "true_residual_mm_median": percentile(true_res, 0.5),
+        "true_residual_mm_p95": percentile(true_res, 0.95),
         "true_pick_ok_share": (sum(bool(r.true_pick_ok) for r in drip) / len(drip)) if drip
         else None,
     }
