@@ -1,4 +1,4 @@
-"""Optional lens distortion: intrinsics from chessboard views, applied to points.
+"""Optional lens distortion: intrinsics from chessboard or ChArUco views, applied to points.
 
 The 2D mappings are fitted on *undistorted* pixels: :func:`undistort_px`
 runs ``cv2.undistortPoints`` with ``P=K`` so the result stays in pixels of
@@ -92,25 +92,67 @@ def find_chessboard(image, pattern_size: tuple[int, int]) -> np.ndarray | None:
     return corners.reshape(-1, 2)
 
 
-def calibrate_lens(image_points: list, object_points: np.ndarray, image_size_wh,
+def make_charuco_board(squares_xy: tuple[int, int] = (7, 5), square_mm: float = 20.0,
+                       marker_mm: float = 15.0, dictionary: str = "DICT_5X5_100"):
+    """A ChArUco board (``cv2.aruco.CharucoBoard``): chessboard corners with ids, so
+    views that show only part of the board still calibrate."""
+    try:
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    except AttributeError:
+        raise CalibrationError(f"unknown ArUco dictionary {dictionary!r}") from None
+    return cv2.aruco.CharucoBoard(tuple(int(v) for v in squares_xy), float(square_mm),
+                                  float(marker_mm), d)
+
+
+def find_charuco(image, board, min_corners: int = 6):
+    """ChArUco corners of one view: ``(object_points (N, 3), image_points (N, 2))`` or None.
+
+    image : ndarray of shape (H, W), uint8.  None when fewer than
+    ``min_corners`` corners are found or they are collinear.
+    """
+    img = np.asarray(image)
+    if img.ndim != 2 or img.dtype != np.uint8:
+        raise CalibrationError(f"ChArUco images must be (H, W) uint8, got {img.shape} "
+                               f"{img.dtype}")
+    corners, ids, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(img)
+    if corners is None or ids is None or len(ids) < min_corners:
+        return None
+    if board.checkCharucoCornersCollinear(ids):
+        return None
+    obj, imgp = board.matchImagePoints(corners, ids)
+    return obj.reshape(-1, 3).astype(np.float64), imgp.reshape(-1, 2).astype(np.float64)
+
+
+def calibrate_lens(image_points: list, object_points, image_size_wh,
                    *, max_rms_px: float = 1.0, fix_k3: bool = True) -> LensModel:
     """Intrinsics and distortion from >= 3 board views (cv2.calibrateCamera).
 
     Parameters
     ----------
-    image_points : list of ndarray (N, 2)
-        Detected board points per view, x right, y down.
-    object_points : ndarray (N, 3)
-        The board points in the board frame (mm, z = 0).
+    image_points : list of ndarray (N_i, 2)
+        Detected board points per view, x right, y down (None: view skipped).
+    object_points : ndarray (N, 3) or list of ndarray (N_i, 3)
+        The board points in the board frame (mm, z = 0): one array for a
+        chessboard (every view sees all points), or one per view (ChArUco,
+        :func:`find_charuco`).
     max_rms_px : float
         Above this reprojection RMS the fit is refused.
     """
-    views = [np.asarray(v, np.float32).reshape(-1, 1, 2) for v in image_points
-             if v is not None]
-    if len(views) < 3:
-        raise CalibrationError(f"lens calibration needs >= 3 board views, got {len(views)}; "
+    per_view = isinstance(object_points, (list, tuple))
+    if per_view and len(object_points) != len(image_points):
+        raise CalibrationError(f"{len(image_points)} views but {len(object_points)} "
+                               "object point sets")
+    pairs = [(np.asarray(v, np.float32).reshape(-1, 1, 2),
+              np.asarray(object_points[i] if per_view else object_points,
+                         np.float32).reshape(-1, 1, 3))
+             for i, v in enumerate(image_points) if v is not None]
+    if len(pairs) < 3:
+        raise CalibrationError(f"lens calibration needs >= 3 board views, got {len(pairs)}; "
                                "show the board at several tilts")
-    obj = [np.asarray(object_points, np.float32).reshape(-1, 1, 3)] * len(views)
+    views = [v for v, _ in pairs]
+    obj = [o for _, o in pairs]
+    if any(len(v) != len(o) for v, o in pairs):
+        raise CalibrationError("a view has a different number of image and board points")
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
     rms, K, dist, _, _ = cv2.calibrateCamera(obj, views, tuple(int(v) for v in image_size_wh),
                                              None, None, flags=flags)

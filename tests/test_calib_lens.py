@@ -63,3 +63,34 @@ def test_chessboard_is_found_in_a_rendered_image():
     assert find_chessboard(np.zeros((100, 100), np.uint8), PATTERN) is None
     with pytest.raises(CalibrationError, match="uint8"):
         find_chessboard(np.zeros((10, 10), np.float32), PATTERN)
+
+
+def test_charuco_views_calibrate_even_when_partly_outside_the_image():
+    from calib.lens import find_charuco, make_charuco_board
+    board = make_charuco_board((9, 7), 20.0, 15.0)
+    flat = board.generateImage((900, 700), marginSize=0)  # 100 px per 20 mm square
+    rng = np.random.default_rng(7)
+    Kc = np.array([[700.0, 0, 400], [0, 700.0, 300], [0, 0, 1]])
+    dist = np.array([-0.15, 0.03, 0.0, 0.0, 0.0])
+    objs, imgs = [], []
+    # board plane in mm -> image through a tilted pinhole with distortion (remap)
+    for k in range(6):
+        rvec = np.radians(rng.uniform(-20, 20, 3))
+        tvec = np.array([-90.0 + (0.0 if k % 2 else 110.0), -70.0 + rng.uniform(-15, 15),
+                         rng.uniform(260, 320)])
+        R, _ = cv2.Rodrigues(rvec)
+        H = Kc @ np.column_stack([R[:, 0], R[:, 1], tvec]) @ np.diag([0.2, 0.2, 1.0])
+        ys, xs = np.mgrid[0:600, 0:800].astype(np.float32)
+        und = cv2.undistortPoints(np.stack([xs, ys], -1).reshape(-1, 1, 2), Kc, dist, P=Kc)
+        src = cv2.perspectiveTransform(und, np.linalg.inv(H)).reshape(600, 800, 2)
+        img = cv2.remap(flat, src[..., 0], src[..., 1], cv2.INTER_LINEAR,
+                        borderValue=128)
+        found = find_charuco(img, board)
+        if found is not None:
+            objs.append(found[0])
+            imgs.append(found[1])
+    assert len(objs) >= 4
+    assert min(len(o) for o in objs) < 48 <= max(len(o) for o in objs)  # some views partial
+    lens = calibrate_lens(imgs, objs, (800, 600), max_rms_px=0.5)
+    assert lens.dist[0] == pytest.approx(-0.15, abs=0.05)
+    assert find_charuco(np.full((200, 200), 255, np.uint8), board) is None
