@@ -80,6 +80,10 @@ SCHEMA: dict[str, Any] = {
         "heartbeat_timeout_s": Field("float", 2.0, min=0.1, max=60),
         "ready_timeout_s": Field("float", 1.0, min=0.05, max=60),
         "ack_timeout_s": Field("float", 10.0, min=0.1, max=3600),
+        "timeout_s": Field("float", 0.25, min=0.01, max=30, doc="one Modbus request"),
+        "retries": Field("int", 1, min=0, max=10, doc="application-level retries per poll"),
+        "stale_after_s": Field("float", 1.0, min=0.05, max=60,
+                               doc="server role: no client write for this long = link lost"),
         "password": Field("str", "", secret=True, doc="for gateways that need one"),
     },
     "robot": {
