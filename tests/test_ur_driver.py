@@ -224,7 +224,10 @@ def test_link_drop_raises_connection_error_and_reconnect_recovers(mode):
             with pytest.raises(RobotConnectionError):
                 robot.reconnect(timeout_s=0.3)        # still down: fails fast
             time.sleep(max(0.0, 3.2 - (time.monotonic() - (deadline - 5.0))))
-            robot.reconnect()
+            if mode == "silent":
+                robot.reconnect()
+            else:
+                robot.open()                          # open() after a lost link reconnects
             robot.move_l(target, 300.0, 1500.0)
             assert np.allclose(robot.tcp_pose().position_mm, target.position_mm, atol=1e-6)
         finally:

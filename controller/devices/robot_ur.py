@@ -112,12 +112,18 @@ class UrRobot:
 
     # -- lifecycle --------------------------------------------------------------------
     def open(self) -> None:
-        """Connect all interfaces.  The control script is uploaded when the robot is
-        ready (powered, brakes released, safety normal); otherwise on recovery."""
+        """Connect all interfaces (again, if the link was lost).  The control script is
+        uploaded when the robot is ready (powered, brakes released, safety normal);
+        otherwise on recovery."""
         rtde_receive, _c, rtde_io, dashboard_client = _ur_rtde()
         with self._lock:
             if self._rcv is not None:
-                return
+                if self._rcv.isConnected():
+                    return
+                if not self.reachable():  # link lost earlier: open() reconnects
+                    raise RobotConnectionError("robot not reachable (dashboard port 29999 does "
+                                               "not answer)", device=self.url, request="open")
+                self._drop_interfaces()
             try:
                 self._dash = dashboard_client.DashboardClient(self.host)
                 self._dash.connect()
