@@ -374,7 +374,7 @@ def views_from_poses(poses: list[Pose], ref_pose: Pose) -> tuple[np.ndarray, np.
 
 
 def grid_poses(center_pose: Pose, span_mm: float | tuple[float, float], n: int = 3,
-               angles_deg=(-10.0, 10.0), mark_offset_mm=None, *,
+               angles_deg=(-15.0, 15.0), mark_offset_mm=None, *,
                rotate_at: str = "grid") -> list[PlannedPose]:
     """Robot poses of the calibration: an ``n x n`` grid, then the rotations.
 
