@@ -1,0 +1,547 @@
+"""The calibration wizard: how an integrator commissions the cell (``cellctl calibrate``).
+
+Per DP camera the mark is the held plate's corner (as in seed 001): the
+wizard picks a plate at the feed, teaches the corner templates when they are
+missing, then moves the mark through a grid and rotations, fits the
+pixel -> base mapping with the rotation centre (:mod:`calib.planar`), shows
+the residuals and a verdict, verifies at fresh random poses and writes the
+calibration file (:func:`calib.calibfile.save_calibration`, previous kept as
+``.bak``).  See docs/WIZARD.md for the sequence and the reasons.
+
+Nothing is written until every step succeeded: Ctrl-C (KeyboardInterrupt)
+at any point stops the motion and leaves the previous calibration in place.
+The wizard asks before any motion (:class:`Prompter`); ``--auto`` answers
+every question with its default.  It never reads the simulated world's
+truth: truth errors are added to the summary by the CLI, outside the wizard.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from calib.geometry import Pose, rotate_about_base_z
+from controller.config import resolve_path
+from controller.errors import CalibrationError, CellError, VisionError
+
+log = logging.getLogger(__name__)
+
+
+def pose_from_cfg(v) -> Pose:
+    """Config pose [x_mm, y_mm, z_mm, rx_deg, ry_deg, rz_deg] (rotation vector in degrees)."""
+    return Pose(float(v[0]), float(v[1]), float(v[2]), *[math.radians(float(a)) for a in v[3:6]])
+
+
+def _shift(p: Pose, dx=0.0, dy=0.0, dz=0.0) -> Pose:
+    return Pose(p.x_mm + dx, p.y_mm + dy, p.z_mm + dz, p.rx_rad, p.ry_rad, p.rz_rad)
+
+
+@dataclass
+class WizardSettings:
+    """What the wizard does (mm, deg, s); shown to the operator before any motion."""
+
+    grid_n: int = 4
+    grid_span_mm: float = 40.0          # full width of the grid in x and y
+    outside_mm: float = 25.0            # mark placed this far outside the module corner
+    probe_mm: float = 3.0               # probe moves that measure the image direction
+    coarse_deg: float = 0.5             # first rotations: a rough mark offset
+    angles_deg: tuple = (-10.0, -5.0, 5.0, 10.0)   # rotations about the mark
+    speed_mm_s: float = 150.0
+    accel_mm_s2: float = 1500.0
+    settle_s: float = 0.05
+    verify_poses: int = 3
+    max_rms_mm: float = 0.02            # verdict thresholds
+    max_view_mm: float = 0.08
+    max_verify_mm: float = 0.05
+    outlier_mm: float = 0.1
+    min_score: float = 0.5
+    margin_px: float = 150.0
+    arm_px: float = 300.0
+    polarity: str = "ignore_local_polarity"
+    seed: int = 1
+    grab_timeout_s: float = 5.0
+
+
+class Interrupted(CellError):
+    """The operator declined a step."""
+
+
+class Prompter:
+    """Asks the operator; ``auto=True`` answers every question with its default."""
+
+    def __init__(self, auto: bool = False, stream=None, inp=None):
+        self.auto = auto
+        self.out = stream or sys.stderr
+        self.inp = inp or sys.stdin
+        self._bar_open = False
+
+    def say(self, text: str) -> None:
+        self._end_bar()
+        print(text, file=self.out, flush=True)
+
+    def ask(self, question: str, default: bool = True) -> bool:
+        self._end_bar()
+        hint = "[Y/n]" if default else "[y/N]"
+        if self.auto:
+            print(f"{question} {hint} -> {'yes' if default else 'no'} (--auto)", file=self.out,
+                  flush=True)
+            return default
+        print(f"{question} {hint} ", end="", file=self.out, flush=True)
+        line = self.inp.readline()
+        if not line:
+            return default
+        a = line.strip().lower()
+        return default if not a else a in ("y", "yes", "j", "ja")
+
+    def progress(self, label: str, i: int, n: int) -> None:
+        width = 24
+        k = int(round(width * i / max(n, 1)))
+        print(f"\r{label:<18} [{'#' * k}{'.' * (width - k)}] {i}/{n}", end="", file=self.out,
+              flush=True)
+        self._bar_open = i < n
+        if i >= n:
+            print(file=self.out, flush=True)
+
+    def _end_bar(self) -> None:
+        if self._bar_open:
+            print(file=self.out, flush=True)
+            self._bar_open = False
+
+
+@dataclass
+class View:
+    pixel: tuple[float, float] | None
+    pose: Pose
+    kind: str
+    score: float = 0.0
+
+
+@dataclass
+class CameraResult:
+    name: str
+    fit: object = None
+    views: list = field(default_factory=list)
+    verify_mm: list = field(default_factory=list)
+    missed: int = 0
+    ref_pose: Pose | None = None
+    passed: bool = False
+    reasons: list = field(default_factory=list)
+
+    def summary(self) -> dict:
+        f = self.fit
+        out = {"passed": self.passed, "reasons": self.reasons, "views": len(self.views),
+               "missed": self.missed, "verify_mm": [round(v, 5) for v in self.verify_mm]}
+        if f is not None:
+            s = f.summary()
+            out.update(rms_mm=s["rms_mm"], max_mm=s["max_mm"], inliers=s["inliers"],
+                       rotation_centre_mm=s["rotation_centre_mm"],
+                       mark_offset_mm=s["mark_offset_mm"], mirrored=s["mirrored"],
+                       mm_per_px=s["mm_per_px"], outliers=s["outliers"],
+                       rotation_centre_std_mm=s["rotation_centre_std_mm"])
+        return out
+
+
+class Wizard:
+    """Runs the calibration of the cameras of one product.
+
+    Parameters
+    ----------
+    cfg : dict
+        The resolved cell config (real URLs).
+    prompter : Prompter
+    cameras : list of str, optional
+        Camera names to calibrate (default: every camera of the product with role dp).
+    output : Path, optional
+        Calibration file (default: the product's, else ``cell.calibration``).
+    settings : WizardSettings, optional
+    product : str, optional
+        Product key (default ``dp.product_default``).
+    reteach : bool
+        Teach the corner templates again even when they exist.
+    """
+
+    def __init__(self, cfg: dict, prompter: Prompter, *, cameras=None, output=None,
+                 settings: WizardSettings | None = None, product: str | None = None,
+                 reteach: bool = False):
+        self.cfg, self.p = cfg, prompter
+        self.s = settings or WizardSettings()
+        self.product = str(product or cfg["dp"]["product_default"])
+        prods = cfg["dp"]["products"]
+        if self.product not in prods:
+            raise CalibrationError(f"product {self.product!r} is not in dp.products "
+                                   f"({', '.join(sorted(prods))})")
+        self.prod = prods[self.product]
+        dp_cams = sorted(self.prod["cameras"])
+        self.cameras = list(cameras) if cameras else dp_cams
+        for c in self.cameras:
+            if c not in dp_cams:
+                raise CalibrationError(f"camera {c!r} is not a DP camera of product "
+                                       f"{self.product} (have {', '.join(dp_cams)}); the drip "
+                                       "camera is calibrated with `cellctl calibrate --camera "
+                                       f"{c}` once its mapping step exists")
+            if c not in cfg["cameras"]:
+                raise CalibrationError(f"camera {c!r} is not configured in [cameras]")
+        rel = self.prod.get("calibration") or cfg["cell"]["calibration"]
+        self.output = Path(output) if output else resolve_path(cfg, rel)
+        self.reteach = reteach
+        self.rng = np.random.default_rng(self.s.seed)
+        self.robot = None
+        self.devs: dict = {}
+        self.target_img: dict = {}
+        self.models: dict = {}
+        self.vacuum = int(cfg["robot"]["vacuum_do"])
+        self.dp = cfg["dp"]
+        #: called as ``on_camera_done(name, CameraResult)`` while the plate is still held
+        self.on_camera_done = None
+
+    # -- devices -----------------------------------------------------------------------------------
+    def open(self) -> None:
+        from controller.devices.registry import create_device
+        r = self.cfg["robot"]
+        self.robot = create_device("robot", r["url"], name="robot", key="robot.url",
+                                   workspace_min_mm=r["workspace_min_mm"],
+                                   workspace_max_mm=r["workspace_max_mm"])
+        self.robot.open()
+        for c in self.cameras:
+            cam = create_device("camera", self.cfg["cameras"][c]["url"], name=c,
+                                key=f"cameras.{c}.url")
+            cam.open()
+            self.devs[c] = cam
+
+    def close(self) -> None:
+        for cam in self.devs.values():
+            try:
+                cam.close()
+            except CellError as exc:
+                log.warning("closing %s: %s", cam.name, exc)
+        self.devs = {}
+        if self.robot is not None:
+            try:
+                self.robot.close()
+            except CellError as exc:
+                log.warning("closing the robot: %s", exc)
+            self.robot = None
+
+    def check_devices(self) -> None:
+        from controller.devices.base import RobotState
+        st = self.robot.status()
+        if st.state in (RobotState.PROTECTIVE_STOP, RobotState.EMERGENCY_STOP,
+                        RobotState.DISCONNECTED, RobotState.NOT_READY):
+            raise CalibrationError(f"robot is {st.state.value}: clear it before calibrating")
+        self.p.say(f"robot: {st.state.value}, TCP {_fmt(st.tcp_pose)}")
+        for c, cam in self.devs.items():
+            f = cam.grab(self.s.grab_timeout_s)
+            self.p.say(f"camera {c}: {f.image.shape[1]}x{f.image.shape[0]} OK")
+
+    def plan_text(self) -> str:
+        s = self.s
+        lines = [f"Calibration plan, product {self.product} ({self.prod['name']}), cameras "
+                 f"{', '.join(self.cameras)} -> {self.output}",
+                 f"  home {self.dp['home_pose']}, feed {self.dp['feed_pose']}, inspection "
+                 f"{self.dp['inspection_pose']} (mm, rotation vector deg)",
+                 f"  pick a plate at the feed (approach {self.dp['approach_mm']} mm), mark = "
+                 "its corner seen by each camera",
+                 f"  per camera: mark {s.outside_mm} mm outside the module corner, grid "
+                 f"{s.grid_n}x{s.grid_n} over {s.grid_span_mm} mm, rotations +-{s.coarse_deg} "
+                 f"deg about the tool, then {list(s.angles_deg)} deg about the mark, "
+                 f"{s.verify_poses} verification poses",
+                 f"  speed {s.speed_mm_s} mm/s, accel {s.accel_mm_s2} mm/s2; verdict: rms <= "
+                 f"{s.max_rms_mm} mm, every view <= {s.max_view_mm} mm, verification <= "
+                 f"{s.max_verify_mm} mm"]
+        return "\n".join(lines)
+
+    # -- motion --------------------------------------------------------------------------------------
+    def move(self, pose: Pose, speed: float | None = None) -> Pose:
+        """Move and wait in short steps (Ctrl-C lands between them and stops the robot)."""
+        self.robot.move_l(pose, speed or self.s.speed_mm_s, self.s.accel_mm_s2, asynchronous=True)
+        deadline = time.monotonic() + 60.0
+        time.sleep(0.01)
+        while self.robot.is_moving():
+            if time.monotonic() > deadline:
+                self.robot.stop()
+                raise CalibrationError(f"move to {_fmt(pose)} did not finish in 60 s")
+            time.sleep(0.01)
+        self.robot.wait_motion(5.0)   # raises on protective stop / lost link
+        if self.s.settle_s:
+            time.sleep(self.s.settle_s)
+        return self.robot.tcp_pose()
+
+    def grab(self, cam: str):
+        return self.devs[cam].grab(self.s.grab_timeout_s).image
+
+    def pick_plate(self) -> None:
+        if self.robot.get_digital_out(self.vacuum):
+            if self.p.ask("The vacuum is on: does the gripper hold a plate already?", True):
+                return
+            raise CalibrationError("vacuum is on but no plate held: switch it off first")
+        feed = pose_from_cfg(self.dp["feed_pose"])
+        up = _shift(feed, dz=float(self.dp["approach_mm"]))
+        if not self.p.ask(f"Pick a plate at the feed {_fmt(feed)}?", True):
+            raise Interrupted("the operator declined the plate pick")
+        self.move(up)
+        self.move(feed, float(self.dp["approach_speed_mm_s"]))
+        self.robot.set_digital_out(self.vacuum, True)
+        time.sleep(float(self.dp["vacuum_settle_s"]))
+        self.move(up, float(self.dp["approach_speed_mm_s"]))
+
+    def return_plate(self) -> None:
+        feed = pose_from_cfg(self.dp["feed_pose"])
+        up = _shift(feed, dz=float(self.dp["approach_mm"]))
+        self.move(up)
+        self.move(feed, float(self.dp["approach_speed_mm_s"]))
+        self.robot.set_digital_out(self.vacuum, False)
+        time.sleep(float(self.dp["vacuum_settle_s"]))
+        self.move(up, float(self.dp["approach_speed_mm_s"]))
+
+    # -- templates -----------------------------------------------------------------------------------
+    def _model_path(self, cam: str, which: str) -> Path:
+        return resolve_path(self.cfg, self.prod["cameras"][cam][f"{which}_model"])
+
+    def _teach(self, cam: str, which: str, img: np.ndarray, guess) -> object:
+        from vision.corner import corner_rois, teach_corner
+        from vision.model_io import save_corner_model
+        path = self._model_path(cam, which)
+        self.p.say(f"{cam}: {which} corner found at ({guess.x:.2f}, {guess.y:.2f}) px, "
+                   f"arms at {guess.angle_deg:.2f} and {guess.angle_deg + 90:.2f} deg")
+        if not self.p.ask(f"Teach the {which} template of {cam} here (-> {path})?", True):
+            raise Interrupted(f"the operator declined teaching the {which} template of {cam}")
+        shape, surf = corner_rois((guess.x, guess.y), guess.angle_deg,
+                                  arm_px=min(self.s.arm_px, max(80.0, guess.arm_px - 20)),
+                                  image_shape=img.shape)
+        model = teach_corner(img, (guess.x, guess.y), shape, surf, polarity=self.s.polarity)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_corner_model(path, model)
+        return model
+
+    def target_model(self, cam: str):
+        """Load or teach the module-corner template from the target-only view."""
+        from controller.wizard_teach import guess_target_corner
+        from vision.model_io import load_corner_model
+        path = self._model_path(cam, "target")
+        if path.exists() and not self.reteach:
+            return load_corner_model(path)
+        return self._teach(cam, "target", self.target_img[cam],
+                           guess_target_corner(self.target_img[cam]))
+
+    def plate_model(self, cam: str, img: np.ndarray):
+        from controller.wizard_teach import guess_plate_corner
+        from vision.model_io import load_corner_model
+        path = self._model_path(cam, "plate")
+        if path.exists() and not self.reteach:
+            return load_corner_model(path)
+        return self._teach(cam, "plate", img, guess_plate_corner(img, self.target_img[cam]))
+
+    def find(self, cam: str, img: np.ndarray, model, range_deg: float):
+        from vision.corner import find_corner
+        m = find_corner(model, img, angle_range_deg=(-range_deg, range_deg),
+                        min_score=self.s.min_score)
+        return None if m is None else m
+
+    # -- one DP camera ---------------------------------------------------------------------------------
+    def _locate_rough(self, cam: str) -> np.ndarray:
+        from controller.wizard_teach import guess_plate_corner
+        g = guess_plate_corner(self.grab(cam), self.target_img[cam])
+        return np.array([g.x, g.y])
+
+    def calibrate_camera(self, cam: str) -> CameraResult:
+        from calib.planar import fit_planar_mapping, grid_poses, views_from_poses
+        from controller.wizard_teach import guess_target_corner
+        s, res = self.s, CameraResult(cam)
+        insp = pose_from_cfg(self.prod.get("inspection_pose") or self.dp["inspection_pose"])
+        self.move(insp)
+        px0 = self._locate_rough(cam)
+        J = np.zeros((2, 2))
+        for k in range(2):
+            d = [0.0, 0.0]
+            d[k] = s.probe_mm
+            self.move(_shift(insp, *d))
+            J[:, k] = (self._locate_rough(cam) - px0) / s.probe_mm
+        if abs(np.linalg.det(J)) < 1e-6:
+            raise CalibrationError(f"{cam}: the plate corner does not move in the image when "
+                                   "the robot moves (is it the plate that is seen?)")
+        px_per_mm = math.sqrt(abs(np.linalg.det(J)))
+        blm = guess_target_corner(self.target_img[cam])
+        a = math.radians(blm.angle_deg)
+        inward = np.array([math.cos(a) - math.sin(a), math.sin(a) + math.cos(a)]) / math.sqrt(2)
+        want = np.array([blm.x, blm.y]) - inward * s.outside_mm * math.sqrt(2) * px_per_mm
+        h, w = self.target_img[cam].shape[:2]
+        want = np.clip(want, s.margin_px, [w - s.margin_px, h - s.margin_px])
+        delta = np.linalg.solve(J, want - px0)
+        centre = _shift(insp, float(delta[0]), float(delta[1]))
+        res.ref_pose = centre
+        # grid span: the mark stays in view and outside the module
+        span = min(s.grid_span_mm, 2.0 * (s.outside_mm - 4.0))
+        for _ in range(20):
+            offs = np.array([[fx, fy] for fx in (-span / 2, span / 2) for fy in (-span / 2, span / 2)])
+            q = want + offs @ J.T
+            if q[:, 0].min() >= s.margin_px and q[:, 1].min() >= s.margin_px and \
+                    q[:, 0].max() <= w - s.margin_px and q[:, 1].max() <= h - s.margin_px:
+                break
+            span *= 0.85
+        self.move(centre)
+        model = self.plate_model(cam, self.grab(cam))
+        plan = grid_poses(centre, span, s.grid_n, angles_deg=())
+        plan += [pp for pp in grid_poses(centre, span, s.grid_n,
+                                         angles_deg=(-s.coarse_deg, s.coarse_deg),
+                                         rotate_at="centre") if pp.kind == "rotation"]
+        views = self._run_views(cam, model, plan, "grid + coarse", res)
+        fit1 = self._fit(views, centre, fit_planar_mapping, views_from_poses)
+        fine = [pp for pp in grid_poses(centre, span, s.grid_n, angles_deg=s.angles_deg,
+                                        mark_offset_mm=fit1.mark_offset_mm, rotate_at="centre")
+                if pp.kind == "rotation"]
+        views += self._run_views(cam, model, fine, "rotations", res)
+        res.views = views
+        res.fit = self._fit(views, centre, fit_planar_mapping, views_from_poses)
+        self._verify(cam, model, res, span)
+        self._verdict(res)
+        return res
+
+    def _run_views(self, cam, model, plan, label, res) -> list[View]:
+        out = []
+        rng = max([abs(pp.angle_deg) for pp in plan] + [0.0]) + 3.0
+        for i, pp in enumerate(plan):
+            self.p.progress(f"{cam} {label}", i, len(plan))
+            reported = self.move(pp.pose)
+            m = self.find(cam, self.grab(cam), model, rng)
+            if m is None:
+                res.missed += 1
+                log.warning("%s: mark not found at view %d (%s)", cam, i, pp.kind)
+                continue
+            out.append(View((m.x, m.y), reported, pp.kind, m.score))
+        self.p.progress(f"{cam} {label}", len(plan), len(plan))
+        return out
+
+    def _fit(self, views, centre, fit_planar_mapping, views_from_poses):
+        if len(views) < 4:
+            raise CalibrationError(f"only {len(views)} calibration views found the mark; "
+                                   "check the template and the lighting")
+        xy, ang = views_from_poses([v.pose for v in views], centre)
+        ang = np.where(np.abs(ang) < 1e-3, 0.0, ang)
+        px = np.array([v.pixel for v in views])
+        return fit_planar_mapping(px, xy, ang, threshold_mm=self.s.outlier_mm)
+
+    def _verify(self, cam, model, res, span) -> None:
+        from calib.planar import planar_angle_deg
+        fit, centre = res.fit, res.ref_pose
+        for i in range(self.s.verify_poses):
+            self.p.progress(f"{cam} verify", i, self.s.verify_poses)
+            dx, dy = self.rng.uniform(-0.4, 0.4, 2) * span
+            a = float(self.rng.uniform(-3.0, 3.0))
+            mark = fit.predict_mark_base((centre.x_mm, centre.y_mm), 0.0)
+            pose = rotate_about_base_z(centre, math.radians(a), mark, dx, dy)
+            reported = self.move(pose)
+            m = self.find(cam, self.grab(cam), model, abs(a) + 3.0)
+            if m is None:
+                res.verify_mm.append(float("inf"))
+                continue
+            ang = planar_angle_deg(reported, centre)
+            pred = fit.predict_mark_base((reported.x_mm, reported.y_mm), ang)
+            seen = fit.pixel_to_base([m.x, m.y])[0]
+            res.verify_mm.append(float(np.linalg.norm(seen - pred)))
+        self.p.progress(f"{cam} verify", self.s.verify_poses, self.s.verify_poses)
+
+    def _verdict(self, res: CameraResult) -> None:
+        f, s = res.fit, self.s
+        if f.rms_mm > s.max_rms_mm:
+            res.reasons.append(f"rms {f.rms_mm:.4f} mm > {s.max_rms_mm}")
+        if f.max_mm > s.max_view_mm:
+            res.reasons.append(f"a view is off by {f.max_mm:.4f} mm > {s.max_view_mm}")
+        if res.verify_mm and max(res.verify_mm) > s.max_verify_mm:
+            res.reasons.append(f"verification off by {max(res.verify_mm):.4f} mm > "
+                               f"{s.max_verify_mm}")
+        res.passed = not res.reasons
+        o = f.outliers
+        self.p.say(f"{res.name}: rms {f.rms_mm:.4f} mm, max {f.max_mm:.4f} mm, "
+                   f"{int(f.inliers.sum())}/{f.inliers.size} views inliers"
+                   + (f", rejected {[(d['index'], round(d['residual_mm'], 3)) for d in o]}"
+                      if o else "")
+                   + f", mark offset {np.round(f.mark_offset_mm, 3).tolist()} mm"
+                   f" (std {f.rotation_centre_std_mm:.4f}), mirrored {f.mirrored}; verify "
+                   f"{[round(v, 4) for v in res.verify_mm]} mm -> "
+                   + ("PASS" if res.passed else "FAIL: " + "; ".join(res.reasons)))
+
+    # -- the whole sequence ------------------------------------------------------------------------------
+    def run(self) -> dict:
+        """Run the wizard; returns the summary (see docs/WIZARD.md).  Writes the file only
+        at the end, when every camera passed (or the operator accepts a failed verdict)."""
+        t0 = time.monotonic()
+        self.open()
+        try:
+            self.check_devices()
+            self.p.say(self.plan_text())
+            if not self.p.ask("Start? The robot will move.", True):
+                raise Interrupted("the operator did not start the calibration")
+            home = pose_from_cfg(self.dp["home_pose"])
+            self.move(home)
+            for c in self.cameras:
+                self.target_img[c] = self.grab(c)
+                self.target_model(c)
+            self.pick_plate()
+            results = {}
+            for c in self.cameras:
+                results[c] = self.calibrate_camera(c)
+                if self.on_camera_done is not None:
+                    self.on_camera_done(c, results[c])
+            self.return_plate()
+            self.move(home)
+            passed = all(r.passed for r in results.values())
+            written = False
+            if passed or self.p.ask("Not every camera passed. Write the calibration anyway?",
+                                    False):
+                self.save(results)
+                written = True
+                self.p.say(f"calibration written to {self.output} (previous kept as .bak)")
+            else:
+                self.p.say(f"calibration NOT written; {self.output} unchanged")
+            return {"ok": passed, "written": written, "file": str(self.output),
+                    "product": self.product, "wall_s": round(time.monotonic() - t0, 2),
+                    "cameras": {c: r.summary() for c, r in results.items()},
+                    "_results": results}
+        except BaseException:
+            self._stop_robot()
+            raise
+        finally:
+            self.close()
+
+    def _stop_robot(self) -> None:
+        if self.robot is None:
+            return
+        try:
+            self.robot.stop()
+            self.p.say("motion stopped; vacuum left as it is; previous calibration kept")
+        except CellError as exc:
+            log.warning("stopping the robot: %s", exc)
+
+    def save(self, results: dict) -> None:
+        from calib.calibfile import Calibration, dp_camera_from_fit, load_calibration, \
+            save_calibration
+        cams = {}
+        if self.output.exists():
+            try:
+                cams = dict(load_calibration(self.output).cameras)
+            except CalibrationError as exc:
+                self.p.say(f"previous calibration unusable ({exc}); writing a new one")
+        plane_z = float(pose_from_cfg(self.prod.get("inspection_pose")
+                                      or self.dp["inspection_pose"]).z_mm)
+        for c, r in results.items():
+            scheme = self.cfg["cameras"][c]["url"].split("://", 1)[0]
+            cams[c] = dp_camera_from_fit(
+                r.fit, device={"name": c, "scheme": scheme}, plane_z_mm=plane_z,
+                ref_pose=r.ref_pose,
+                extra_residuals={"verify_mm": r.verify_mm, "missed": r.missed,
+                                 "passed": r.passed})
+        save_calibration(self.output, Calibration(cams, {"name": "robot"}))
+
+
+def _fmt(p: Pose | None) -> str:
+    if p is None:
+        return "unknown"
+    return (f"({p.x_mm:.1f}, {p.y_mm:.1f}, {p.z_mm:.1f}) mm, rotvec "
+            f"({math.degrees(p.rx_rad):.1f}, {math.degrees(p.ry_rad):.1f}, "
+            f"{math.degrees(p.rz_rad):.1f}) deg")
