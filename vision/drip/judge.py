@@ -38,7 +38,8 @@ import cv2
 import numpy as np
 
 from vision.drip.locate import Match, Pyramid, transform
-from vision.drip.model import DripModel
+from vision.drip.model import (LARGE_LOWER, LARGE_UPPER, SMALL_LOWER, SMALL_UPPER,
+                               DripModel)
 
 log = logging.getLogger(__name__)
 
@@ -202,8 +203,13 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
     for i, m in enumerate(matches):
         if lower[i]:
             continue
-        # only points whose position is trusted: the body, and tube segments fitted well
-        trust = ~m.extra.get("is_tube", np.zeros(len(base[i]), bool))
+        # only points whose position is trusted: the chambers (fitted locally) and
+        # tube segments fitted well; the neck follows the global pose and is off
+        # when the part bends
+        tube = m.extra.get("is_tube", np.zeros(len(base[i]), bool))
+        lab = np.full(len(base[i]), -1)
+        lab[:len(m.extra["labels"])] = m.extra["labels"]
+        trust = ~tube & np.isin(lab, (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER))
         if "tube_seg" in m.extra:
             ts = np.asarray(m.extra["tube_scores"])
             trust = trust | (m.extra["is_tube"] & (ts[m.extra["tube_seg"]] >= 0.6))

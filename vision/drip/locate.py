@@ -224,11 +224,12 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     dl = dirs[isl] @ Ru.T
     lp0 = np.array([best[0], best[1], 0.0])
     lp, ls = M.hill_climb(ux, uy, pl, dl, lp0,
-                          [([-2, -1, 0, 1, 2], [-2, 0, 2]), ([-0.5, 0, 0.5], [-0.6, 0, 0.6])],
+                          [([-2, -1, 0, 1, 2], [-9, -6, -3, 0, 3, 6, 9]),
+                           ([-0.5, 0, 0.5], [-1.5, 0, 1.5]), ([-0.5, 0, 0.5], [-0.6, 0, 0.6])],
                           offset=off)
     lp = M.subpixel(ux, uy, pl, dl, lp, 0.5, 0.5, off)
     lp[:2] = np.clip(lp[:2], lp0[:2] - 3, lp0[:2] + 3)
-    lp[2] = float(np.clip(lp[2], -3, 3))
+    lp[2] = float(np.clip(lp[2], -10, 10))
     ls = float(M.score_poses(ux, uy, pl, dl, lp[None], off)[0])
     # local part 2: the small chamber, turning about the neck by up to max_bend_deg
     iss = (labels == SMALL_UPPER) | (labels == SMALL_LOWER)
@@ -255,6 +256,7 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     sr = float(M.score_poses(ux, uy, pts[rest], dirs[rest], best[None], off, scale=scale)[0])
     n_l, n_s, n_r = int(isl.sum()), int(iss.sum()), int(rest.sum())
     fused = (ls * n_l + ss * n_s + sr * n_r) / max(1, n_l + n_s + n_r)
+    # bend between the chambers: the small chamber's turn relative to the large one
     bend = float(sp[2] - lp[2])
     scrap = abs(bend) > P["scrap_bend_deg"] or min(ss, ls) < 0.3
     # every template point at its fused pose, with the edge strength found there
