@@ -455,7 +455,9 @@ class World:
         elif self.vacuum and not vac:
             self._vacuum_off()
         self.vacuum = vac
-        if self.held is None and tcp.z_mm > self.s.feed_top_z_mm + 20.0:
+        fx, fy, _ = self.s.feed_nominal
+        away = math.hypot(tcp.x_mm - fx, tcp.y_mm - fy) > math.hypot(*self.size_mm) / 2
+        if away or tcp.z_mm > self.s.feed_top_z_mm + 20.0:   # gripper left the feed: next plate
             self._refill_feed()
 
     def _vacuum_on(self) -> None:

@@ -1,0 +1,154 @@
+"""The world model of the simulated cell: gripper attach/detach, truth residuals,
+camera geometry, rendered corner fidelity (pure numpy, no sockets)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from calib.geometry import Pose, rotate_about_base_z
+from controller.config import load_config
+from controller.wizard_teach import guess_plate_corner, guess_target_corner
+from mocks.world import CameraModel, Pose2D, World, WorldSettings, mapping_error_mm, tcp_pose2d
+
+CFG = load_config()
+
+
+def _pose(v) -> Pose:
+    return Pose(v[0], v[1], v[2], *[math.radians(a) for a in v[3:]])
+
+
+FEED = _pose(CFG["dp"]["feed_pose"])
+INSP = _pose(CFG["dp"]["inspection_pose"])
+HOME = _pose(CFG["dp"]["home_pose"])
+
+
+def _world(seed=7, **kw) -> World:
+    return World(CFG, WorldSettings(seed=seed, **kw))
+
+
+def test_plate_attaches_with_its_offset_and_follows_the_true_tcp():
+    w = _world()
+    plate = next(p for p in w.plates if p.where == "feed")
+    w.update(FEED, [False])
+    w.update(FEED, [True])
+    assert w.held is not None and w.held.kind == "plate"
+    expected = tcp_pose2d(FEED).inverse().compose(plate.pose)
+    assert w.held.offset.x_mm == pytest.approx(expected.x_mm, abs=1e-9)
+    assert w.held.offset.theta_rad == pytest.approx(expected.theta_rad, abs=1e-12)
+    moved = rotate_about_base_z(INSP, math.radians(2.0), (INSP.x_mm, INSP.y_mm), 3.0, -1.0)
+    w.update(moved, [True])
+    pp = w.plate_pose()
+    want = tcp_pose2d(moved).compose(expected)
+    assert (pp.x_mm, pp.y_mm) == pytest.approx((want.x_mm, want.y_mm), abs=1e-9)
+    assert pp.theta_rad == pytest.approx(plate.pose.theta_rad + math.radians(2.0), abs=1e-9)
+
+
+def test_vacuum_on_above_grip_height_picks_nothing():
+    w = _world()
+    high = Pose(FEED.x_mm, FEED.y_mm, FEED.z_mm + 10.0, *FEED.rotvec_rad)
+    w.update(high, [False])
+    w.update(high, [True])
+    assert w.held is None
+
+
+def test_true_residual_is_the_largest_plate_to_target_corner_distance():
+    w = _world()
+    L, W = w.size_mm
+    t = w.target
+    shifted = Pose2D(t.x_mm + 0.03, t.y_mm - 0.04, t.theta_rad)
+    assert w.place_truth(shifted).residual_mm == pytest.approx(0.05, abs=1e-9)
+    d = math.radians(0.004)
+    turned = Pose2D(t.x_mm, t.y_mm, t.theta_rad + d)
+    r = w.place_truth(turned)
+    assert r.residual_mm == pytest.approx(2 * math.hypot(L / 2, W / 2) * math.sin(d / 2), rel=1e-6)
+    assert r.residual_deg == pytest.approx(0.004, abs=1e-9)
+
+
+def test_releasing_the_plate_on_the_module_records_the_true_residual():
+    w = _world()
+    w.update(FEED, [False])
+    w.update(FEED, [True])
+    off = w.held.offset
+    # put the TCP exactly where the plate frame coincides with the target, at place height
+    tcp2d = w.target.compose(off.inverse())
+    place = rotate_about_base_z(Pose(0.0, 0.0, 52.0, math.pi, 0.0, 0.0), tcp2d.theta_rad, (0, 0),
+                                tcp2d.x_mm, tcp2d.y_mm)
+    w.update(place, [True])
+    w.update(place, [False])
+    assert w.held is None
+    assert w.last_place is not None and w.last_place.residual_mm < 1e-6
+    assert any(p.where == "station" for p in w.plates)
+
+
+def test_camera_model_round_trips_and_knows_its_handedness():
+    for mirrored in (False, True):
+        cam = CameraModel("c", (80.0, -400.0), 0.05, 1.3, mirrored, 2e-4)
+        xy = np.array([[80.0, -400.0], [110.0, -380.0], [40.5, -430.25]])
+        assert cam.pixel_to_base(cam.base_to_pixel(xy)) == pytest.approx(xy, abs=1e-7)
+        det = np.linalg.det(cam.L_px_per_mm)
+        assert (det > 0) == mirrored
+    cam = CameraModel("c", (0.0, 0.0), 0.05, 0.0, False, 2e-4)
+    assert mapping_error_mm(cam, cam.pixel_to_base) == 0.0
+    # the distortion is slight but not nil: an affine ignoring it errs at the corners
+    ideal = CameraModel("c", (0.0, 0.0), 0.05, 0.0, False, 0.0)
+    assert 0.003 < mapping_error_mm(cam, ideal.pixel_to_base) < 0.05
+
+
+def test_rendered_corners_sit_where_the_truth_says():
+    """Sub-pixel fidelity of the rendering chain (world -> pixel -> renderer -> distortion),
+    checked with an edge-line fit that does not depend on any template."""
+    w = _world(seed=3)
+    w.update(HOME, [False])
+    target_views = {c: w.render(c) for c in ("dp1", "dp2")}
+    w.update(FEED, [False])
+    w.update(FEED, [True])
+    out = rotate_about_base_z(INSP, 0.0, (0, 0), -12.0, -12.0)   # dp1's corner over the fixture
+    w.update(out, [True])
+    for cam in ("dp1",):
+        g = guess_target_corner(target_views[cam])
+        tx, ty, ta = w.true_corner_px(cam, "target")
+        assert math.hypot(g.x - tx, g.y - ty) < 0.3
+        assert abs(g.angle_deg - ta) < 0.1
+        g = guess_plate_corner(w.render(cam), target_views[cam])
+        px, py, pa = w.true_corner_px(cam, "plate")
+        assert math.hypot(g.x - px, g.y - py) < 0.3
+        assert abs(g.angle_deg - pa) < 0.1
+
+
+def test_drip_pick_takes_the_part_under_the_cup_and_records_truth():
+    w = _world(seed=11)
+    truth = w.truth()["drip_parts"]
+    n = len(truth)
+    upper = [p for p in truth if p["layer"] == "upper"]
+    assert upper
+    p = upper[0]
+    z = w.s.conveyor_z_mm + w.s.drip_part_top_mm
+    tcp = Pose(p["x_mm"] + 0.5, p["y_mm"], z, math.pi, 0.0, 0.0)
+    w.update(tcp, [False])
+    w.update(tcp, [True])
+    assert w.held is not None and w.held.kind == "drip"
+    assert w.last_pick.picked and w.last_pick.on_top and w.last_pick.ok
+    assert w.last_pick.grasp_error_mm == pytest.approx(0.5, abs=1e-6)
+    assert len(w.drip.parts) == n - 1
+    out = Pose(0.0, 650.0, 150.0, math.pi, 0.0, 0.0)
+    w.update(out, [True])
+    w.update(out, [False])
+    assert w.drip_dropped == 1 and w.held is None
+    w.new_batch()
+    assert len(w.drip.parts) >= 1
+
+
+def test_new_cycle_moves_the_target_and_refills_the_feed():
+    w = _world(seed=5)
+    t0 = w.target
+    w.update(FEED, [False])
+    w.update(FEED, [True])
+    w.update(INSP, [True])          # gripper away: a new plate is put at the feed
+    assert any(p.where == "feed" for p in w.plates)
+    w.new_cycle()
+    assert (w.target.x_mm, w.target.y_mm) != (t0.x_mm, t0.y_mm)
+    jm = w.s.target_jitter[0]
+    assert abs(w.target.x_mm - 800.0) <= jm and abs(w.target.y_mm) <= jm
