@@ -1,0 +1,147 @@
+"""The simulated cell end to end: the cameras see what the robot truly does (moved through
+the real ur_rtde driver), faults, the light level, truth kept out of the Camera Protocol."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from calib.geometry import Pose
+from controller.config import load_config
+from controller.devices.registry import create_device
+from controller.errors import CameraTimeout, ConfigError, FrameError
+from controller.wizard_teach import guess_plate_corner
+from mocks.sim_cell import SimCell
+
+
+def _pose(v) -> Pose:
+    return Pose(v[0], v[1], v[2], *[math.radians(a) for a in v[3:]])
+
+
+@pytest.fixture(scope="module")
+def sim():
+    with SimCell(load_config(), seed=7, with_plc=True) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def robot(sim):
+    r = create_device("robot", sim.cfg["robot"]["url"], name="robot")
+    r.open()
+    yield r
+    r.close()
+
+
+def _cam(sim, name):
+    cam = create_device("camera", sim.cfg["cameras"][name]["url"], name=name)
+    cam.open()
+    return cam
+
+
+def test_urls_are_rewritten_to_real_loopback_devices(sim):
+    cfg = sim.cfg
+    assert cfg["robot"]["url"].startswith("ur://127.")
+    assert cfg["plc"]["url"].startswith("modbus-tcp://127.0.0.1:")
+    assert cfg["light"]["url"].startswith("serial:///dev/")
+    for n in ("dp1", "dp2", "drip"):
+        assert cfg["cameras"][n]["url"].startswith(f"sim://{n}?world=127.0.0.1:")
+
+
+def test_sim_camera_sees_the_plate_move_as_the_robot_truly_moves(sim, robot):
+    dp = sim.cfg["dp"]
+    feed, insp = _pose(dp["feed_pose"]), _pose(dp["inspection_pose"])
+    home = _pose(dp["home_pose"])
+    cam = _cam(sim, "dp1")
+    robot.move_l(home, 1000, 4000)
+    target_view = cam.grab(5).image
+    up = Pose(feed.x_mm, feed.y_mm, feed.z_mm + 50, *feed.rotvec_rad)
+    robot.move_l(up, 1000, 4000)
+    robot.move_l(feed, 500, 4000)
+    robot.set_digital_out(0, True)
+    time.sleep(0.1)
+    robot.move_l(up, 1000, 4000)
+    out = Pose(insp.x_mm - 15, insp.y_mm - 15, insp.z_mm, *insp.rotvec_rad)  # corner over the fixture
+    robot.move_l(out, 1000, 4000)
+    g0 = guess_plate_corner(cam.grab(5).image, target_view)
+    true0 = sim.truth()["corners_px"]["dp1"]["plate"]
+    robot.move_l(Pose(out.x_mm + 2.0, out.y_mm - 1.5, out.z_mm, *out.rotvec_rad), 200, 2000)
+    g1 = guess_plate_corner(cam.grab(5).image, target_view)
+    t = sim.truth()
+    true1 = t["corners_px"]["dp1"]["plate"]
+    # the expected motion in the image, from the camera's true geometry and the robot's
+    # true displacement (the emulator's repeatability included)
+    cam_true = sim.truth_camera("dp1")
+    assert math.hypot(g0.x - true0[0], g0.y - true0[1]) < 0.3
+    seen = np.array([g1.x - g0.x, g1.y - g0.y])
+    expected = np.array([true1[0] - true0[0], true1[1] - true0[1]])
+    nominal = cam_true.L_px_per_mm @ np.array([2.0, -1.5])
+    assert np.linalg.norm(seen - expected) < 0.3
+    assert np.linalg.norm(expected - nominal) < 2.0       # 0.03 mm repeatability, distortion
+    assert t["held"]["kind"] == "plate" and t["vacuum"] is True
+    cam.close()
+
+
+def test_frames_carry_no_truth(sim):
+    cam = _cam(sim, "dp2")
+    f = cam.grab(5)
+    assert f.image.shape == (1944, 2592) and f.image.dtype == np.uint8
+    assert set(f.meta) == {"grab", "url"}
+    cam.close()
+
+
+def test_camera_faults_timeout_and_corrupt_frame(sim):
+    cam = _cam(sim, "dp1")
+    sim.inject_camera_fault("dp1", "corrupt")
+    with pytest.raises(FrameError):
+        cam.grab(5)
+    assert cam.grab(5).image.shape == (1944, 2592)   # one corrupt frame, then fine
+    sim.inject_camera_fault("dp1", "timeout", hold_s=1.0)
+    with pytest.raises(CameraTimeout):
+        cam.grab(0.3)
+    time.sleep(0.8)
+    assert cam.grab(5).image.shape == (1944, 2592)
+    cam.close()
+    url = sim.cfg["cameras"]["drip"]["url"] + "&fault=timeout@1"
+    drip = create_device("camera", url, name="drip")
+    drip.open()
+    with pytest.raises(CameraTimeout):
+        drip.grab(0.2)
+    assert drip.grab(5).image.shape == (1944, 2592, 3)
+    drip.close()
+
+
+def test_sim_camera_without_a_world_is_a_config_error():
+    with pytest.raises(ConfigError, match="world"):
+        create_device("camera", "sim://dp1", name="dp1")
+    with pytest.raises(ConfigError, match="one of"):
+        create_device("camera", "sim://dp9?world=127.0.0.1:1", name="x")
+    with pytest.raises(ConfigError, match="timeout@N"):
+        create_device("camera", "sim://dp1?world=127.0.0.1:1&fault=boom@2", name="x")
+
+
+def test_light_level_set_through_the_serial_driver_reaches_the_drip_camera(sim):
+    light = create_device("light", sim.cfg["light"]["url"], name="light")
+    light.open()
+    cam = _cam(sim, "drip")
+    means = []
+    for level in (60, 200):
+        light.set_level(int(sim.cfg["drip"]["light_channel"]), level)
+        assert sim.truth()["drip_light_level"] == level
+        means.append(float(cam.grab(5).image[:, :, 2].mean()))
+    assert means[1] > means[0] + 30
+    light.close()
+    cam.close()
+
+
+def test_plc_new_cycle_hook_brings_a_new_module_or_a_new_drip_batch(sim):
+    assert sim.plc is not None and sim.plc.on_new_cycle == sim._on_new_cycle
+    t0 = sim.truth()
+    sim.plc.on_new_cycle(1, 1, 0)             # as the emulator calls it: seq, recipe dp
+    t1 = sim.truth()
+    assert t1["cycle"] == t0["cycle"] + 1 and t1["target_pose"] != t0["target_pose"]
+    sim.plc.on_new_cycle(2, 2, 0)             # recipe drip: the conveyor brings a batch
+    t2 = sim.truth()
+    assert t2["drip_parts"] != t1["drip_parts"] and t2["cycle"] == t1["cycle"]
