@@ -115,7 +115,7 @@ def locate_drip(model: DripModel, image: np.ndarray):
         return [], flags, pyr
     L3 = model.levels[3]
     mag3 = L3["mag"]
-    exy, eb = M.edge_pixels(pyr.g3, None, 0.25 * mag3, 0.5 * mag3)
+    exy, eb = M.edge_pixels(pyr.g3, None, 0.15 * mag3, 0.3 * mag3)
     mask3, _ = binarize(pyr.g3, open_px=3, close_px=3)
     # parts whose interior matches the backlight (intense ambient light) still have
     # dark walls: their closed edge outlines join the mask

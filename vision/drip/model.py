@@ -159,6 +159,28 @@ def _canonical(gray: np.ndarray, grasp_xy, angle_deg, half_u=720, half_v=320, bo
                           borderMode=cv2.BORDER_CONSTANT, borderValue=bval)
 
 
+def _extend_chambers(cols: np.ndarray, small, large):
+    """Grow the chamber cores (wider than chamber_width_frac x the grasp width) to
+    the chambers' full extent: outward while wider than 1.3 x the tube ends,
+    inward while wider than the neck (+3 px)."""
+    nz = np.nonzero(cols)[0]
+    outside = np.r_[cols[nz[0]:small[0]], cols[large[1] + 1:nz[-1] + 1]]
+    outside = outside[outside > 0]
+    thin = float(np.median(outside)) if len(outside) else 0.0
+    neck = float(cols[small[1] + 1:large[0]].min()) if large[0] > small[1] + 1 else 0.0
+    s0, s1 = small
+    l0, l1 = large
+    while s0 > 0 and cols[s0 - 1] > 1.3 * thin:
+        s0 -= 1
+    while s1 + 1 < l0 and cols[s1 + 1] > neck + 3:
+        s1 += 1
+    while l0 - 1 > s1 and cols[l0 - 1] > neck + 3:
+        l0 -= 1
+    while l1 + 1 < len(cols) and cols[l1 + 1] > 1.3 * thin:
+        l1 += 1
+    return (s0, s1), (l0, l1)
+
+
 def _runs(flags: np.ndarray):
     runs, start = [], None
     for i, f in enumerate(flags):
@@ -238,6 +260,9 @@ def teach_drip(image: np.ndarray, grasp_xy, angle_deg: float, roi=None,
         raise ImageError("no smaller chamber found behind the grasp point along -angle "
                          "(check --angle: it points from the smaller chamber to the larger)")
     small = smalls[-1]
+    if cols[small[0]:small[1] + 1].max() > w0 * 1.05:
+        raise ImageError("the chamber at the grasp point is not the larger one")
+    small, large = _extend_chambers(cols, small, large)
     su0, su1 = small[0] - HU, small[1] - HU
     lu0, lu1 = large[0] - HU, large[1] - HU
     if (su1 - su0) >= (lu1 - lu0) * 1.05 and cols[small[0]:small[1] + 1].max() > w0 * 1.05:
