@@ -128,7 +128,7 @@ SCHEMA: dict[str, Any] = {
         "divergence_factor": Field("float", 1.5, min=1.0, max=100,
                                    doc="a residual this many times the previous one "
                                        "(and above tolerance) is divergence, NG 102"),
-        "max_fit_error_mm": Field("float", 2.0, min=0.01, max=100,
+        "max_fit_error_mm": Field("float", 1.0, min=0.01, max=100,
                                   doc="two corners whose distance disagrees with the "
                                       "product's geometry by more: part/target not found"),
         "speed_mm_s": Field("float", 250.0, min=1, max=3000, doc="transfer moves"),
@@ -142,6 +142,16 @@ SCHEMA: dict[str, Any] = {
         "search_angle_deg": Field("float", 5.0, min=0.1, max=180,
                                   doc="corner search range +- about the taught angle"),
         "min_score": Field("float", 0.5, min=0, max=1, doc="corner match score accepted"),
+        "candidates": Field("int", 3, min=1, max=10,
+                            doc="matches kept per camera; the combination that fits the "
+                                "product geometry best is taken"),
+        "search_radius_mm": Field("float", 8.0, min=0.5, max=1000,
+                                  doc="corner search window (+- around where it is expected) "
+                                      "for the target and for the plate after a correction"),
+        "first_search_radius_mm": Field("float", 70.0, min=0.5, max=1000,
+                                        doc="window of the plate's first locate (the grip "
+                                            "offset is unknown: +-3 deg turns a corner 1 m "
+                                            "from the centre by 52 mm)"),
         "inspection_follows_target": Field("bool", True,
                                            doc="shift the inspection pose by the located "
                                                "target's offset from nominal"),

@@ -24,8 +24,11 @@ above ``divergence_factor`` x the previous plus the tolerance) or after
 
 from __future__ import annotations
 
+import itertools
 import logging
+import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -104,45 +107,85 @@ class DpRecipe(Recipe):
     def _product(self, ctx: CycleContext) -> dict:
         return ctx.cfg["dp"]["products"][ctx.product]
 
-    def _locate(self, ctx: CycleContext, which: str, step: str, iteration: int):
-        """Find ``which`` ("plate"/"target") corners in all cameras -> (pose, fit_err, base pts)."""
-        from vision.corner import find_corner
+    def _window(self, ctx: CycleContext, cam: str, model, expected_mm, radius_mm: float,
+                shape) -> tuple[int, int, int, int]:
+        """Search window (x0, y0, x1, y1) px: the template around every corner position
+        within ``radius_mm`` of ``expected_mm`` (base xy), rotated by the search range."""
+        cal = ctx.calibration
+        u, v = cal.base_to_pixel(cam, float(expected_mm[0]), float(expected_mm[1]))
+        A = np.asarray(cal.camera(cam).matrix_base_px, float)[:2, :2]
+        r_px = radius_mm / math.sqrt(abs(float(np.linalg.det(A))))
+        bx0, by0, bx1, by1 = model.bbox
+        m = 10.0 + model.radius_px * math.sin(math.radians(float(ctx.cfg["dp"]["search_angle_deg"])))
+        h, w = shape[:2]
+        x0, y0 = max(0, int(u - r_px + bx0 - m)), max(0, int(v - r_px + by0 - m))
+        x1, y1 = min(w, int(u + r_px + bx1 + m) + 1), min(h, int(v + r_px + by1 + m) + 1)
+        return x0, y0, x1, y1
+
+    def _locate(self, ctx: CycleContext, which: str, step: str, iteration: int, expected,
+                radius_mm: float):
+        """Find ``which`` ("plate"/"target") corners in all cameras -> (pose, fit_err, base pts).
+
+        ``expected``: PlanarPose whose corners (the product's ``{which}_corner_mm``) say
+        where to search, +- ``radius_mm``.
+        """
+        from vision.corner import find_corners
         dp, pc = ctx.cfg["dp"], self._product(ctx)
         cams = list(pc["cameras"])
         a = float(dp["search_angle_deg"])
         models = {c: self.models.corner(ctx.cfg, pc["cameras"][c][f"{which}_model"])
                   for c in cams}
+        code = NG_PART if which == "plate" else NG_TARGET
+
+        k = max(1, int(dp["candidates"]))
 
         def find(name, frame):
-            return find_corner(models[name], frame.image, angle_range_deg=(-a, a),
-                               min_score=float(dp["min_score"]))
+            img = frame.image
+            corner = pc["cameras"][name][f"{which}_corner_mm"]
+            exp = expected.apply([corner])[0]
+            x0, y0, x1, y1 = self._window(ctx, name, models[name], exp, radius_mm, img.shape)
+            if x1 - x0 < 16 or y1 - y0 < 16:
+                return []
+            ms = find_corners(models[name], np.ascontiguousarray(img[y0:y1, x0:x1]),
+                              angle_range_deg=(-a, a), min_score=float(dp["min_score"]),
+                              max_matches=k)
+            return [replace(m, x=m.x + x0, y=m.y + y0) for m in ms]
 
         t0 = time.perf_counter()
         res = ctx.cameras.grab_and(cams, find, ctx.token)
         ms = (time.perf_counter() - t0) * 1000.0
         ctx.outcome.vision_ms += ms
         ctx.outcome.extra.setdefault("vision_ms_per_locate", []).append(round(ms, 2))
-        code = NG_PART if which == "plate" else NG_TARGET
-        base, local = [], []
+        local = [pc["cameras"][cam][f"{which}_corner_mm"] for cam in cams]
+        cands = {}
         for cam in cams:
-            frame, m = res[cam]
+            frame, matches = res[cam]
             ctx.frames[cam] = frame
-            if m is None:
+            if not matches:
                 if ctx.recorder:
                     ctx.recorder.detection(step, iteration, cam, float("nan"), float("nan"),
                                            float("nan"), 0.0)
                 raise CycleNg(code, f"{which} corner not found by camera {cam}")
-            x_mm, y_mm = ctx.calibration.pixel_to_base(cam, m.x, m.y)
+            cands[cam] = [(m, ctx.calibration.pixel_to_base(cam, m.x, m.y)) for m in matches]
+        # the combination of candidates (one per camera) that fits the product's geometry
+        # best; a false match (a film corner) rarely agrees with the other camera's corner
+        best = None
+        for combo in itertools.product(*(cands[c] for c in cams)):
+            pose, err = al.pose_from_corners(local, [b for _, b in combo])
+            score = min(m.score for m, _ in combo)
+            key = (err > float(dp["max_fit_error_mm"]), -score if err <= float(
+                dp["max_fit_error_mm"]) else err)
+            if best is None or key < best[0]:
+                best = (key, pose, err, combo)
+        _, pose, err, combo = best
+        for cam, (m, (x_mm, y_mm)) in zip(cams, combo):
             if ctx.recorder:
                 ctx.recorder.detection(step, iteration, cam, m.x, m.y, m.angle_deg, m.score,
                                        x_mm, y_mm)
-            base.append((x_mm, y_mm))
-            local.append(pc["cameras"][cam][f"{which}_corner_mm"])
-        pose, err = al.pose_from_corners(local, base)
         if err > float(dp["max_fit_error_mm"]):
             raise CycleNg(code, f"{which} corners {2 * err:.2f} mm off the product geometry "
                                 f"(wrong product or a false match)")
-        return pose, err, np.asarray(base)
+        return pose, err, np.asarray([b for _, b in combo])
 
     def _speeds(self, ctx):
         dp = ctx.cfg["dp"]
@@ -157,7 +200,11 @@ class DpRecipe(Recipe):
         return "next"
 
     def do_locate_target(self, ctx: CycleContext) -> str:
-        target, err, base = self._locate(ctx, "target", "locate_target", 0)
+        insp = pose_from_config(self._product(ctx)["inspection_pose"]
+                                or ctx.cfg["dp"]["inspection_pose"])
+        nominal = al.PlanarPose(insp.x_mm, insp.y_mm, 0.0)
+        target, err, base = self._locate(ctx, "target", "locate_target", 0, nominal,
+                                         float(ctx.cfg["dp"]["search_radius_mm"]))
         ctx.state["target"] = target
         ctx.outcome.extra["target_pose"] = [target.x_mm, target.y_mm, target.theta_deg]
         return "next"
@@ -195,7 +242,9 @@ class DpRecipe(Recipe):
         dp = ctx.cfg["dp"]
         pc = self._product(ctx)
         it = ctx.state["iterations"]
-        plate, err, base = self._locate(ctx, "plate", "locate_plate", it)
+        radius = float(dp["first_search_radius_mm"] if it == 0 else dp["search_radius_mm"])
+        plate, err, base = self._locate(ctx, "plate", "locate_plate", it, ctx.state["target"],
+                                        radius)
         corners = [c["plate_corner_mm"] for c in pc["cameras"].values()]
         r = al.residual(plate, ctx.state["target"], corners)
         ctx.state["plate"] = plate
