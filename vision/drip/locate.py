@@ -205,7 +205,7 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
         return None
     ux, uy, mag = M.gradients(gray, 1.0, 0.2 * L0["mag"])
     off = (ox, oy)
-    sel = np.arange(0, len(pts), 2)
+    sel = np.arange(0, len(pts), 4)
     best, s = M.hill_climb(ux, uy, pts[sel], dirs[sel], pose,
                            [([-3, -1.5, 0, 1.5, 3], [-1.5, 0, 1.5])], offset=off, scale=scale)
     for sc_ in (scale - 0.02, scale + 0.02, scale - 0.01, scale + 0.01):
@@ -213,6 +213,7 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
                              offset=off, scale=sc_)
         if s_ > s:
             best, s, scale = b, s_, sc_
+    sel = np.arange(0, len(pts), 2)
     best, s = M.hill_climb(ux, uy, pts[sel], dirs[sel], best,
                            [([-0.75, 0, 0.75], [-0.5, 0, 0.5])], offset=off, scale=scale)
     c, si = M.rot(best[2])
@@ -223,9 +224,10 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     pl = pts[isl] @ R.T
     dl = dirs[isl] @ Ru.T
     lp0 = np.array([best[0], best[1], 0.0])
-    lp, ls = M.hill_climb(ux, uy, pl, dl, lp0,
-                          [([-2, -1, 0, 1, 2], [-9, -6, -3, 0, 3, 6, 9]),
-                           ([-0.5, 0, 0.5], [-1.5, 0, 1.5]), ([-0.5, 0, 0.5], [-0.6, 0, 0.6])],
+    lp, ls = M.hill_climb(ux, uy, pl[::3], dl[::3], lp0,
+                          [([-2, -1, 0, 1, 2], [-9, -6, -3, 0, 3, 6, 9])], offset=off)
+    lp, ls = M.hill_climb(ux, uy, pl, dl, lp,
+                          [([-0.5, 0, 0.5], [-1.5, 0, 1.5]), ([-0.5, 0, 0.5], [-0.6, 0, 0.6])],
                           offset=off)
     lp = M.subpixel(ux, uy, pl, dl, lp, 0.5, 0.5, off)
     lp[:2] = np.clip(lp[:2], lp0[:2] - 3, lp0[:2] + 3)
@@ -238,9 +240,10 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     ds = dirs[iss] @ Ru.T
     mb = P["max_bend_deg"]
     sp0 = np.array([hinge_img[0], hinge_img[1], 0.0])
-    sp, ss = M.hill_climb(ux, uy, ps, ds, sp0,
-                          [([-2, 0, 2], np.arange(-mb, mb + 0.1, 1.5)),
-                           ([-1, 0, 1], [-0.75, 0, 0.75]), ([-0.5, 0, 0.5], [-0.4, 0, 0.4])],
+    sp, ss = M.hill_climb(ux, uy, ps[::2], ds[::2], sp0,
+                          [([-2, 0, 2], np.arange(-mb, mb + 0.1, 1.5))], offset=off)
+    sp, ss = M.hill_climb(ux, uy, ps, ds, sp,
+                          [([-1, 0, 1], [-0.75, 0, 0.75]), ([-0.5, 0, 0.5], [-0.4, 0, 0.4])],
                           offset=off)
     sp = M.subpixel(ux, uy, ps, ds, sp, 0.5, 0.5, off)
     ss = float(M.score_poses(ux, uy, ps, ds, sp[None], off)[0])

@@ -192,16 +192,14 @@ def hough_votes(edge_xy, edge_bin, pts, dirs, shape, angle_step_deg):
     rx = c[:, None] * pts[None, :, 0] - s[:, None] * pts[None, :, 1]  # (T, K)
     ry = s[:, None] * pts[None, :, 0] + c[:, None] * pts[None, :, 1]
     I = len(edge_xy)
-    acc = np.zeros(T * h * w, np.float32)
     if I == 0:
-        return acc.reshape(T, h, w), angles
-    tt = np.arange(T)
+        return np.zeros((T, h, w), np.float32), angles
     shift = np.rint(angles / (360 / N_BINS)).astype(np.int64)
     nb = (edge_bin[:, None] - shift[None, :]) % N_BINS        # (I, T)
     cnt = counts[nb].ravel()
     tot = int(cnt.sum())
     if tot == 0:
-        return acc.reshape(T, h, w), angles
+        return np.zeros((T, h, w), np.float32), angles
     rep = np.repeat(np.arange(I * T), cnt)
     first = np.repeat(np.cumsum(cnt) - cnt, cnt)
     within = np.arange(tot) - first
@@ -212,8 +210,7 @@ def hough_votes(edge_xy, edge_bin, pts, dirs, shape, angle_step_deg):
     vy = np.rint(edge_xy[ii, 1] - ry[ti, k]).astype(np.int64)
     ok = (vx >= 0) & (vx < w) & (vy >= 0) & (vy < h)
     idx = (ti[ok] * h + vy[ok]) * w + vx[ok]
-    acc += np.bincount(idx, minlength=T * h * w).astype(np.float32)
-    del tt
+    acc = np.bincount(idx, minlength=T * h * w).astype(np.float32)
     return acc.reshape(T, h, w), angles
 
 
