@@ -208,6 +208,19 @@ class CameraModel:
 _MAPS: dict = {}
 
 
+def _add_noise(img: np.ndarray, sigma: float, seed: int) -> np.ndarray:
+    """Fresh sensor noise for one grab (the scene's textures stay as they are)."""
+    if sigma <= 0:
+        return img
+    noise = np.empty(img.shape, np.float32)
+    cv2.setRNGSeed(int(seed) & 0x7FFFFFFF)
+    cv2.randn(noise, 0.0, float(sigma))
+    out = img.astype(np.float32)
+    out += noise
+    np.clip(out, 0, 255, out=out)
+    return np.rint(out).astype(np.uint8)
+
+
 def mapping_error_mm(cam: CameraModel, fitted, n: int = 9) -> float:
     """Largest distance (mm) between a fitted mapping and the true one over the field.
 
@@ -556,13 +569,15 @@ class World:
             p, da, db = self._corner(vp[0], self.corner_cfg[cam]["plate_corner_mm"])
             x, y, a = self.cams[cam].corner_in_image(p, da, db)
             plate = CornerPose(x, y, a)
+        # the scene's own seed stays: its textures are fixed to the parts (the sensor noise
+        # is added per grab by :meth:`render`)
         jit = self.s.detection_noise_px
         nr = np.random.default_rng(seed)
         if jit > 0:
             j = lambda c: None if c is None else CornerPose(c.x_px + nr.normal(0, jit),  # noqa: E731
                                                              c.y_px + nr.normal(0, jit), c.angle_deg)
-            return dataclasses.replace(base, plate=j(plate), blm=j(base.blm), seed=seed)
-        return dataclasses.replace(base, plate=plate, seed=seed)
+            return dataclasses.replace(base, plate=j(plate), blm=j(base.blm), noise_sigma=0.0)
+        return dataclasses.replace(base, plate=plate, noise_sigma=0.0)
 
     def render(self, cam: str) -> np.ndarray:
         """Render camera ``cam`` (``dp1``/``dp2``: (H, W) uint8; ``drip``: (H, W, 3) uint8 BGR)."""
@@ -575,7 +590,8 @@ class World:
         if cam not in self.cams:
             raise KeyError(f"no camera {cam!r} in the world (have {', '.join(self.cameras)})")
         from mocks.dp_scene import render_dp_scene
-        return self.cams[cam].apply_distortion(render_dp_scene(self.dp_scene_for(cam, seed)))
+        img = self.cams[cam].apply_distortion(render_dp_scene(self.dp_scene_for(cam, seed)))
+        return _add_noise(img, self._films[cam].noise_sigma, seed)
 
     def drip_scene_for(self, seed: int):
         parts = list(self.drip.parts)

@@ -37,7 +37,7 @@ def register(subparsers) -> None:
                     "and keeps the previous calibration.")
     add_config_option(p)
     add_device_overrides(p, plc=False, camera=False, light=False)
-    p.add_argument("--camera", action="append", default=[], metavar="NAME",
+    p.add_argument("--camera", action="append", default=[], metavar="NAME", dest="calib_cameras",
                    help="calibrate only this camera (repeatable; default: every DP camera)")
     p.add_argument("--auto", action="store_true",
                    help="answer every question with its default (simulated cell, CI)")
@@ -73,7 +73,7 @@ def run(args) -> int:
         cfg = config_from_args(args)
     truth: dict = {}
     try:
-        wiz = Wizard(cfg, prompter, cameras=args.camera or None, output=args.output,
+        wiz = Wizard(cfg, prompter, cameras=args.calib_cameras or None, output=args.output,
                      settings=settings, product=args.product, reteach=args.reteach)
         if sim is not None:
             wiz.on_camera_done = lambda cam, res: truth.__setitem__(cam, sim_truth(sim, wiz, cam, res))

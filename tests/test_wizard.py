@@ -1,0 +1,121 @@
+"""The calibration wizard end to end against the simulated cell (``cellctl calibrate``)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from calib.calibfile import Calibration, CameraCalibration, load_calibration, save_calibration
+from controller.config import default_config_text, load_config
+from controller.errors import CalibrationError
+from mocks.sim_cell import SimCell
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _cellctl(args, cwd, **kw):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen([sys.executable, "-m", "controller", *args], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
+
+
+@pytest.mark.slow
+def test_wizard_auto_calibrates_the_embedded_sim_cell_over_a_damaged_file(tmp_path):
+    var = tmp_path / "var"
+    var.mkdir()
+    damaged = b'{"format": "cellctl-calibration", "version": 1, "cameras": {"dp1": tru'
+    (var / "calibration.json").write_bytes(damaged)
+    with pytest.raises(CalibrationError, match="damaged"):
+        load_calibration(var / "calibration.json")
+    p = _cellctl(["calibrate", "--auto", "--json", "--camera", "dp1", "--grid", "3",
+                  "--seed", "3"], tmp_path)
+    out, err = p.communicate(timeout=110)
+    assert p.returncode == 0, err.decode()[-2000:]
+    summary = json.loads(out.decode().strip().splitlines()[-1])
+    assert summary["ok"] and summary["written"]
+    c = summary["cameras"]["dp1"]
+    for key in ("rms_mm", "max_mm", "rotation_centre_mm", "inliers", "truth_error_mm"):
+        assert key in c
+    assert c["rms_mm"] < 0.02 and c["inliers"] >= 10
+    assert c["truth_error_mm"] < 0.15          # over the whole 130 x 97 mm field of view
+    assert c["rotation_centre_error_mm"] < 0.15
+    assert abs(c["mm_per_px"] - 0.05) < 0.001
+    cal = load_calibration(var / "calibration.json", expect_cameras=["dp1"])
+    assert cal.camera("dp1").role == "dp"
+    assert (var / "calibration.json.bak").read_bytes() == damaged   # the previous one kept
+    assert (var / "models" / "dp65_dp1_plate.npz").exists()
+    assert (var / "models" / "dp65_dp1_target.npz").exists()
+    assert b"progress" not in out and b"[" in err                 # the bar goes to stderr
+
+
+def _config_file(sim: SimCell, tmp_path: Path) -> Path:
+    text = default_config_text()
+    for name, url in (("sim://ur", sim.cfg["robot"]["url"]), ("sim://plc", sim.cfg["plc"]["url"]),
+                      ("sim://light", sim.cfg["light"]["url"])):
+        text = text.replace(f'url = "{name}"', f'url = "{url}"')
+    for cam in ("dp1", "dp2", "drip"):
+        text = text.replace(f'url = "sim://{cam}"', f'url = "{sim.cfg["cameras"][cam]["url"]}"')
+    text = text.replace('data_dir = "var"', f'data_dir = "{tmp_path / "var"}"')
+    path = tmp_path / "cell.toml"
+    path.write_text(text, "utf-8")
+    return path
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_motion_stops_the_robot_and_keeps_the_previous_calibration(tmp_path):
+    with SimCell(load_config(), seed=5, with_plc=False) as sim:
+        cfg_path = _config_file(sim, tmp_path)
+        cfg = load_config(cfg_path)
+        assert cfg["robot"]["url"] == sim.cfg["robot"]["url"]
+        previous = tmp_path / "var" / "calibration.json"
+        M = np.array([[0.05, 0, 10.0], [0, -0.05, 20.0], [0, 0, 1]])
+        save_calibration(previous, Calibration({"dp1": CameraCalibration("dp", "affine2d", M)}))
+        before = previous.read_bytes()
+        p = _cellctl(["calibrate", "--config", str(cfg_path), "--auto", "--camera", "dp1"],
+                     tmp_path)
+        err = bytearray()
+        t = threading.Thread(target=lambda: err.extend(p.stderr.read()), daemon=True)
+        t.start()
+        ctl = sim.robot_control()
+        try:
+            _interrupt_and_check(p, ctl, err, t, previous, before)
+        finally:
+            ctl.close()
+            for f in (p.stdout, p.stderr):
+                f.close()
+
+
+def _interrupt_and_check(p, ctl, err, t, previous, before):
+    """Send SIGINT while the plate is held and the robot moves; check what is left."""
+    deadline = time.monotonic() + 90
+    picked = False
+    while time.monotonic() < deadline and p.poll() is None:
+        st = ctl.state()
+        picked = picked or st["digital_out"][0]
+        # the plate is held and the robot moves: the wizard is in its grid / probes
+        if picked and st["moving"] and st["tcp_pose"][2] < 80:
+            break
+        time.sleep(0.01)
+    assert p.poll() is None, "the wizard ended before it moved the plate"
+    p.send_signal(signal.SIGINT)
+    rc = p.wait(timeout=20)
+    t.join(5)
+    assert rc == 130, err.decode()[-1500:]
+    assert b"motion stopped" in err
+    st = ctl.state()
+    assert not st["moving"]
+    pose0 = st["tcp_pose"]
+    time.sleep(0.3)
+    assert ctl.state()["tcp_pose"] == pose0        # nothing commanded afterwards
+    assert st["digital_out"][0]                     # the plate is not dropped
+    assert previous.read_bytes() == before          # the previous calibration untouched
+    assert load_calibration(previous).camera("dp1").role == "dp"
