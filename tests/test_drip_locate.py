@@ -74,7 +74,7 @@ def test_random_scenes_located_within_bounds(model, lighting):
     rng = np.random.default_rng(7)
     errs, angs, n, found = [], [], 0, 0
     for _ in range(3):
-        sc = random_drip_scene(rng, lighting=lighting)
+        sc = random_drip_scene(rng, lighting=lighting, density=0.4)
         res = judge_drip(model, render_drip_scene(sc))
         for t in truth(sc):
             n += 1
@@ -90,7 +90,7 @@ def test_random_scenes_located_within_bounds(model, lighting):
         for i, p in enumerate(res.parts):
             for q in res.parts[i + 1:]:
                 assert math.hypot(p.x - q.x, p.y - q.y) > 40
-    assert found >= 0.85 * n          # dense piles hide some lower parts (see the benchmark)
+    assert found >= 0.9 * n   # heavy piles hide some lower parts: measured by the benchmark
     assert np.median(errs) < 2.0 and np.median(angs) < 1.0
 
 
