@@ -257,9 +257,13 @@ class SimCell:
     def set_detection_noise(self, px: float) -> None:
         self._need().command("set", detection_noise_px=float(px))
 
-    def inject_camera_fault(self, camera: str, kind: str, count: int = 1, hold_s: float = 5.0) -> None:
-        """``kind``: "timeout" (no answer for ``hold_s``) or "corrupt" (incomplete frame)."""
-        self._need().command("fault", camera=camera, kind=kind, count=int(count), hold_s=float(hold_s))
+    def inject_camera_fault(self, camera: str, kind: str, count: int = 1, hold_s: float = 5.0,
+                            shift_px=(9.0, 0.0)) -> None:
+        """Arm a fault on the next ``count`` grabs of ``camera``: "timeout" (no answer for
+        ``hold_s``), "corrupt" (an incomplete frame) or "shift" (the plate corner drawn
+        ``shift_px`` away: a bad detection that calibration must reject)."""
+        self._need().command("fault", camera=camera, kind=kind, count=int(count),
+                             hold_s=float(hold_s), shift_px=[float(v) for v in shift_px])
 
     def robot_control(self):
         """The UR emulator's side channel (fault injection: protective_stop, drop_link...)."""

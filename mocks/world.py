@@ -559,8 +559,9 @@ class World:
         return PlaceTruth(float(d.max()), abs(dth), d.tolist(), plate.as_list(), self.target.as_list())
 
     # -- rendering -------------------------------------------------------------------------------------
-    def dp_scene_for(self, cam: str, seed: int):
-        """The DpScene camera ``cam`` sees now (ideal image, before distortion)."""
+    def dp_scene_for(self, cam: str, seed: int, plate_shift_px=None):
+        """The DpScene camera ``cam`` sees now (ideal image, before distortion);
+        ``plate_shift_px`` displaces the plate's corner (an injected bad detection)."""
         from mocks.dp_scene import CornerPose
         base = self._films[cam]
         plate = None
@@ -579,7 +580,7 @@ class World:
             return dataclasses.replace(base, plate=j(plate), blm=j(base.blm), noise_sigma=0.0)
         return dataclasses.replace(base, plate=plate, noise_sigma=0.0)
 
-    def render(self, cam: str) -> np.ndarray:
+    def render(self, cam: str, plate_shift_px=None) -> np.ndarray:
         """Render camera ``cam`` (``dp1``/``dp2``: (H, W) uint8; ``drip``: (H, W, 3) uint8 BGR)."""
         self.grabs += 1
         seed = int(self.rng.integers(2**31 - 1))
@@ -590,7 +591,8 @@ class World:
         if cam not in self.cams:
             raise KeyError(f"no camera {cam!r} in the world (have {', '.join(self.cameras)})")
         from mocks.dp_scene import render_dp_scene
-        img = self.cams[cam].apply_distortion(render_dp_scene(self.dp_scene_for(cam, seed)))
+        img = self.cams[cam].apply_distortion(render_dp_scene(self.dp_scene_for(cam, seed,
+                                                                              plate_shift_px)))
         return _add_noise(img, self._films[cam].noise_sigma, seed)
 
     def drip_scene_for(self, seed: int):

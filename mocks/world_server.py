@@ -26,8 +26,10 @@ when the reply has ``"nbytes": N > 0`` exactly N raw bytes follow the line.
 ``set_product``     ``product``: the variant (camera servo positions).
 ``set_light``       ``level``: backlight level seen by the drip camera (0-255).
 ``set``             ``detection_noise_px``: per-grab jitter of rendered corners.
-``fault``           ``camera``, ``kind`` ("timeout" | "corrupt"), ``count``
-                    (grabs affected, default 1), ``hold_s`` (timeout, default 5).
+``fault``           ``camera``, ``kind`` ("timeout" | "corrupt" | "shift"), ``count``
+                    (grabs affected, default 1), ``hold_s`` (timeout, default 5),
+                    ``shift_px`` (shift: the plate corner drawn displaced by [dx, dy]
+                    px, a bad detection; default [9, 0]).
 ``stop``            shut the server down.
 ==================  ===========================================================
 
@@ -135,11 +137,12 @@ class WorldService:
                 return {"settings": dataclasses.asdict(w.s)}, b""
             if cmd == "fault":
                 cam, kind = str(req["camera"]), str(req["kind"])
-                if kind not in ("timeout", "corrupt"):
-                    raise ValueError(f"fault kind must be timeout or corrupt, got {kind!r}")
+                if kind not in ("timeout", "corrupt", "shift"):
+                    raise ValueError(f"fault kind must be timeout, corrupt or shift, got {kind!r}")
                 self.faults.setdefault(cam, []).append(
                     {"kind": kind, "count": int(req.get("count", 1)),
-                     "hold_s": float(req.get("hold_s", 5.0))})
+                     "hold_s": float(req.get("hold_s", 5.0)),
+                     "shift_px": [float(v) for v in req.get("shift_px", (9.0, 0.0))]})
                 return {}, b""
         raise ValueError(f"unknown world command {cmd!r}")
 
@@ -164,7 +167,8 @@ class WorldService:
         self.poll_now()
         with self.lock:
             ts = time.time()
-            img = self.world.render(cam)
+            shift = fault["shift_px"] if fault and fault["kind"] == "shift" else None
+            img = self.world.render(cam, shift)
             k = self.world.grabs
         data = np.ascontiguousarray(img).tobytes()
         status = "complete"

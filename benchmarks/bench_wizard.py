@@ -1,0 +1,196 @@
+"""Benchmark of the calibration wizard in the simulated cell (docs/BENCHMARKS.md, "wizard").
+
+    .venv/bin/python -m benchmarks.bench_wizard [--seed 0] [--runs 1] [--no-write]
+
+Per run: the embedded simulated cell (UR emulator with 0.03 mm ISO repeatability,
+0.1 px extra detection jitter per grab), the wizard in ``--auto`` for both DP
+cameras with one bad detection injected into dp1's grid (its plate corner drawn
+9 px off on one grab: the fit must reject it and say so).  Measured against
+the world's truth: ``truth_error_mm`` (largest error over the whole field of
+view between the fitted and the true mapping), the rotation-centre error (the
+fitted mark offset from the tool axis against the true one), the wizard's
+wall time, and then the plate pose from the two corners (fresh plate, random
+poses around the inspection pose) against the true plate pose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import sys
+import time
+
+import numpy as np
+
+TARGETS = {"truth_error_mm": 0.02, "rotation_centre_error_mm": 0.05, "wall_s": 60.0}
+
+
+def _one_run(seed: int, noise_px: float, log) -> dict:
+    from controller.cli.calibrate_cmd import sim_truth
+    from controller.config import load_config
+    from controller.wizard import Prompter, Wizard
+    from mocks.sim_cell import SimCell
+    import tempfile
+    from pathlib import Path
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-wizard-"))
+    cfg0 = load_config()
+    cfg0["cell"]["data_dir"] = str(tmp / "var")
+    with SimCell(cfg0, seed=seed, noise_mm=0.03, world={"detection_noise_px": noise_px},
+                 with_plc=False) as sim:
+        wiz = Wizard(sim.cfg, Prompter(auto=True, stream=open("/dev/null", "w")))
+        truth: dict = {}
+        wiz.on_camera_done = lambda cam, res: truth.__setitem__(cam, sim_truth(sim, wiz, cam, res))
+        injected = {}
+        orig_run_views = wiz._run_views
+
+        def run_views(cam, model, plan, label, res):
+            if cam == "dp1" and label.startswith("grid") and "dp1" not in injected:
+                # the 4th grid view of dp1 sees its corner drawn 9 px off
+                orig_grab = wiz.grab
+                count = {"n": 0}
+
+                def grab(c):
+                    if c == "dp1":
+                        count["n"] += 1
+                        if count["n"] == 4:
+                            sim.inject_camera_fault("dp1", "shift", shift_px=(9.0, 0.0))
+                            injected["dp1"] = 3   # index of that view in the fit
+                    return orig_grab(c)
+                wiz.grab = grab
+                try:
+                    return orig_run_views(cam, model, plan, label, res)
+                finally:
+                    wiz.grab = orig_grab
+            return orig_run_views(cam, model, plan, label, res)
+        wiz._run_views = run_views
+        t0 = time.monotonic()
+        summary = wiz.run()
+        wall = time.monotonic() - t0
+        results = summary.pop("_results")
+        out = {"wall_s": wall, "ok": summary["ok"], "cameras": {}}
+        for cam, r in results.items():
+            c = summary["cameras"][cam]
+            c.update(truth.get(cam, {}))
+            out["cameras"][cam] = c
+        out1 = results["dp1"].fit.outliers
+        out["bad_detection_rejected"] = any(o["index"] == injected.get("dp1") for o in out1)
+        out["bad_detection_residual_mm"] = [round(o["residual_mm"], 3) for o in out1]
+        out["plate_pose"] = _plate_pose_errors(sim, wiz, results, seed)
+    return out
+
+
+def _plate_pose_errors(sim, wiz, results, seed: int, n: int = 5) -> dict:
+    """Fresh plate, n random poses near the inspection pose: pose from both corners via the
+    fitted calibration against the world's true plate pose."""
+    from calib.alignment import pose_from_corners
+    from calib.geometry import rotate_about_base_z
+    from controller.wizard import pose_from_cfg
+    from vision.corner import find_corner
+    from vision.model_io import load_corner_model
+    rng = np.random.default_rng(seed + 100)
+    wiz.open()
+    try:
+        wiz.pick_plate()
+        insp = pose_from_cfg(wiz.dp["inspection_pose"])
+        models = {c: load_corner_model(wiz._model_path(c, "plate")) for c in wiz.cameras}
+        part = [wiz.prod["cameras"][c]["plate_corner_mm"] for c in wiz.cameras]
+        pos_err, ang_err = [], []
+        for _ in range(n):
+            a = float(rng.uniform(-0.5, 0.5))
+            pose = rotate_about_base_z(insp, math.radians(a), (insp.x_mm, insp.y_mm),
+                                       *rng.uniform(-3.0, 3.0, 2))
+            wiz.move(pose)
+            base = []
+            for c in wiz.cameras:
+                m = find_corner(models[c], wiz.grab(c), angle_range_deg=(-8, 8), min_score=0.4)
+                if m is None:
+                    break
+                base.append(results[c].fit.pixel_to_base([m.x, m.y])[0])
+            if len(base) != len(wiz.cameras):
+                continue
+            fit = pose_from_corners(part, base)
+            tp = sim.truth()["plate_pose"]
+            pos_err.append(math.hypot(fit.pose.x_mm - tp[0], fit.pose.y_mm - tp[1]))
+            ang_err.append(abs(fit.pose.theta_deg - tp[2]))
+        wiz.return_plate()
+    finally:
+        wiz.close()
+    return {"n": len(pos_err), "centre_mm": pos_err, "angle_deg": ang_err}
+
+
+def _fmt(v, nd=4):
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--runs", type=int, default=1)
+    ap.add_argument("--noise-px", type=float, default=0.1)
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args(argv)
+    from benchmarks.report import machine_line, write_section
+    runs = []
+    for k in range(args.runs):
+        r = _one_run(args.seed + k, args.noise_px, None)
+        runs.append(r)
+        print(f"run {k}: wall {r['wall_s']:.1f} s, " + ", ".join(
+            f"{c}: truth {_fmt(v.get('truth_error_mm'))} mm, centre "
+            f"{_fmt(v.get('rotation_centre_error_mm'))} mm, rms {_fmt(v.get('rms_mm'))}"
+            for c, v in r["cameras"].items()) + f", bad detection rejected "
+            f"{r['bad_detection_rejected']}", file=sys.stderr, flush=True)
+    rows = []
+    for k, r in enumerate(runs):
+        for c, v in r["cameras"].items():
+            rows.append(f"| {args.seed + k} | {c} | {_fmt(v.get('truth_error_mm'))} | "
+                        f"{_fmt(v.get('rotation_centre_error_mm'))} | {_fmt(v.get('rms_mm'))} | "
+                        f"{_fmt(v.get('max_mm'))} | {v.get('inliers')}/{v.get('views')} | "
+                        f"{'yes' if v.get('mirrored') else 'no'} | {'PASS' if v.get('passed') else 'FAIL'} |")
+    pe = [e for r in runs for e in r["plate_pose"]["centre_mm"]]
+    ae = [e for r in runs for e in r["plate_pose"]["angle_deg"]]
+    walls = [r["wall_s"] for r in runs]
+    md = "\n".join([
+        "## Calibration wizard (simulated cell)",
+        "",
+        f"Machine: {machine_line()}",
+        "",
+        f"Command: `.venv/bin/python -m benchmarks.bench_wizard --seed {args.seed} --runs "
+        f"{args.runs} --noise-px {args.noise_px}`",
+        "",
+        "Set-up: embedded simulated cell (UR emulator, ISO repeatability 0.03 mm = "
+        "0.0083 mm per axis, unobservable by the controller; "
+        f"{args.noise_px} px extra corner jitter per grab; lens distortion up to 0.3 px), "
+        "`cellctl calibrate --auto` for dp1 (normal) and dp2 (mirrored image); mark = the "
+        "held plate's corner; one bad detection (9 px) injected into dp1's grid.",
+        "",
+        "| seed | camera | truth_error_mm (<= 0.02) | rotation-centre error mm (<= 0.05) | "
+        "rms mm | max mm | inliers | mirrored | verdict |",
+        "|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        f"- wizard wall time (both cameras, target < 60 s): "
+        f"{', '.join(f'{w:.1f}' for w in walls)} s",
+        f"- bad detection injected in dp1's grid rejected and reported: "
+        f"{', '.join(str(r['bad_detection_rejected']) for r in runs)} "
+        f"(rejected residuals mm: {[r['bad_detection_residual_mm'] for r in runs]})",
+        f"- plate pose from the two corners vs the true pose ({len(pe)} poses): centre "
+        f"median {_fmt(statistics.median(pe) if pe else None)} mm, max "
+        f"{_fmt(max(pe) if pe else None)} mm; angle median "
+        f"{_fmt(statistics.median(ae) if ae else None, 5)} deg, max "
+        f"{_fmt(max(ae) if ae else None, 5)} deg",
+        "- truth_error_mm is the largest error over the *whole* 130 x 97 mm field; the grid "
+        "covers only the fixture quadrant outside the module corner (where the plate's "
+        "edges are not confused with the module's), so the error far from the grid is an "
+        "extrapolation of the robot's 0.0083 mm per-axis noise (see docs/WIZARD.md).",
+        "- 3D hand-eye per OpenCV method: see the calibration section (bench_calib).",
+    ])
+    if not args.no_write:
+        write_section("wizard", md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
