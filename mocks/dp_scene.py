@@ -343,14 +343,14 @@ def render_dp_scene(scene: DpScene) -> np.ndarray:
 _DIFFICULTY = {
     #            contrast   noise      plate blur  vignet     gain        films   transm.     tex amp   distr.(px)
     "easy": dict(contrast=(18, 30), noise=(1.0, 2.0), pblur=(1.0, 1.6), vig=(0.0, 0.15),
-                 gain=(0.9, 1.1), films=(2, 3), trans=(0.08, 0.15), tex=(8, 16), near=(40, 200),
-                 shading=(0, 3), rough=(0.5, 1.0)),
+                 gain=(0.9, 1.1), films=(2, 3), trans=(0.08, 0.15), tex=(12, 24), near=(40, 200),
+                 shading=(0, 3), rough=(0.5, 1.0), spread=10),
     "medium": dict(contrast=(10, 20), noise=(2.0, 3.5), pblur=(1.5, 2.5), vig=(0.1, 0.3),
-                   gain=(0.75, 1.25), films=(2, 4), trans=(0.12, 0.25), tex=(10, 24), near=(30, 180),
-                   shading=(0, 6), rough=(0.8, 1.5)),
+                   gain=(0.75, 1.25), films=(2, 4), trans=(0.12, 0.25), tex=(14, 30), near=(30, 180),
+                   shading=(0, 6), rough=(0.8, 1.5), spread=20),
     "hard": dict(contrast=(6, 12), noise=(3.0, 5.0), pblur=(2.0, 3.5), vig=(0.2, 0.4),
-                 gain=(0.6, 1.4), films=(3, 4), trans=(0.18, 0.32), tex=(14, 32), near=(20, 150),
-                 shading=(-10, 10), rough=(1.0, 2.0)),
+                 gain=(0.6, 1.4), films=(3, 4), trans=(0.18, 0.32), tex=(16, 36), near=(20, 150),
+                 shading=(-10, 10), rough=(1.0, 2.0), spread=35),
 }
 TEXTURES = ("prism", "dots", "speckle", "prism", "speckle")
 
@@ -415,17 +415,17 @@ def random_dp_scene(rng: np.random.Generator, difficulty: str = "easy", positive
                 (ref_u + rng.uniform(-r, r), ref_v - r)
             du, dv = max(du, 8.0), max(dv, 8.0)
         tex = TEXTURES[int(rng.integers(len(TEXTURES)))]
-        gray = float(np.clip(base_gray + rng.uniform(-35, 35), 60, 235))
+        gray = float(np.clip(base_gray + rng.uniform(-p["spread"], p["spread"]), 60, 235))
         films.append(FilmLayer(at(du, dv, float(rng.normal(0, 0.7))), tex, gray, _u(rng, p["tex"]),
-                               float(rng.uniform(5, 14)) if tex != "speckle" else float(rng.uniform(2, 6)),
+                               float(rng.uniform(6, 18)) if tex != "speckle" else float(rng.uniform(3, 8)),
                                float(rng.uniform(0.8, 0.97))))
     rng.shuffle(films)
     top = films[-1].gray if films else 150.0
     sign = 1.0 if rng.random() < 0.5 else -1.0
     plate_gray = float(np.clip(top + sign * _u(rng, p["contrast"]), 20, 240))
     features = []
-    for _ in range(int(rng.integers(2, 7))):
-        along = rng.uniform(40, 1400)
+    for _ in range(int(rng.integers(4, 10))):
+        along = rng.uniform(20, 900)
         across = rng.uniform(6, 18)
         uu, vv = (along, across) if rng.random() < 0.5 else (across, along)
         kind = "hole" if rng.random() < 0.6 else "rib"
@@ -435,7 +435,7 @@ def random_dp_scene(rng: np.random.Generator, difficulty: str = "easy", positive
     return DpScene(
         blm=blm, films=films, plate=plate, width=width, height=height,
         background_gray=float(rng.uniform(25, 60)), blm_gray=float(rng.uniform(95, 140)),
-        blm_texture_amp=float(rng.uniform(3, 8)), features=features,
+        blm_texture_amp=float(rng.uniform(6, 14)), features=features,
         plate_gray=plate_gray, plate_transmission=_u(rng, p["trans"]),
         plate_diffusion_px=float(rng.uniform(20, 45)), plate_roughness=_u(rng, p["rough"]),
         plate_shading=_u(rng, p["shading"]), plate_edge_blur_px=_u(rng, p["pblur"]),

@@ -104,14 +104,18 @@ class CornerModel:
             self._cache[key] = (pts[keep].astype(np.float32), dirs.astype(np.float32))
         return self._cache[key]
 
-    def auto_levels(self, image_shape=None, max_levels: int = 4, min_points: int = 24) -> int:
-        """Number of pyramid levels above the base: coarsest level keeps >= ``min_points``
-        template points and a radius >= 12 px (and fits the image)."""
+    def auto_levels(self, image_shape=None, max_levels: int = 4, min_points: int = 24,
+                    min_radius_px: float = 40.0) -> int:
+        """Number of pyramid levels above the base: the coarsest level keeps >= ``min_points``
+        template points and a radius >= ``min_radius_px`` (and fits the image).
+
+        40 px keeps film corners 30 px from the plate's apart at the coarse level; a
+        full-circle search uses 20 px (one level more) for speed."""
         lev = 0
         r = self.radius_px
         while lev < max_levels:
             nxt = lev + 1
-            if r / 2 ** nxt < 12 or len(self.level(nxt)[0]) < min_points:
+            if r / 2 ** nxt < min_radius_px or len(self.level(nxt)[0]) < min_points:
                 break
             if image_shape is not None and min(image_shape[:2]) / 2 ** nxt < 32:
                 break
@@ -130,7 +134,7 @@ def corner_rois(corner_xy, angle_deg: float = 0.0, arm_px: float = 400.0, margin
     shape_roi, surface_roi : tuple of 4 int
         ``(x0, y0, x1, y1)``; the shape ROI covers both arms up to ``arm_px`` plus
         ``margin_px`` outside; the surface ROI is a square inside the corner, from
-        0.12 to 0.45 of the arm length, away from both edges.  Clipped to the image
+        max(10 px, 0.03 arm) to 0.35 arm along both edges.  Clipped to the image
         when ``image_shape`` is given.
     """
     cx, cy = float(corner_xy[0]), float(corner_xy[1])
@@ -142,7 +146,9 @@ def corner_rois(corner_xy, angle_deg: float = 0.0, arm_px: float = 400.0, margin
             c + arm_px * (ex + ey), c - margin_px * ex + arm_px * ey]
     q = np.array(quad)
     shape = [q[:, 0].min(), q[:, 1].min(), q[:, 0].max() + 1, q[:, 1].max() + 1]
-    lo, hi = 0.12 * arm_px, 0.45 * arm_px
+    # from just inside the (soft) edges: a film corner just outside the plate shows its
+    # textured rim there, which is what the surface score must see
+    lo, hi = max(10.0, 0.03 * arm_px), 0.35 * arm_px
     sq = np.array([c + lo * ex + lo * ey, c + hi * ex + lo * ey, c + hi * ex + hi * ey,
                    c + lo * ex + hi * ey])
     ctr = sq.mean(0)
@@ -156,6 +162,25 @@ def corner_rois(corner_xy, angle_deg: float = 0.0, arm_px: float = 400.0, margin
             r = [max(0, r[0]), max(0, r[1]), min(w, r[2]), min(h, r[3])]
         out.append(tuple(r))
     return out[0], out[1]
+
+
+def _subpixel_edges(mag, xs, ys, dirs) -> np.ndarray:
+    """Canny pixels moved along their gradient to the sub-pixel magnitude peak (parabola).
+
+    Without this the template's edges are quantised to whole pixels and every
+    match inherits up to 0.5 px of that bias.
+    """
+    p = np.stack([xs, ys], 1).astype(np.float32)
+    samp = []
+    for t in (-1.0, 0.0, 1.0):
+        q = p + t * dirs
+        samp.append(cv2.remap(mag, q[:, 0:1].copy(), q[:, 1:2].copy(), cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_REPLICATE)[:, 0])
+    m0, m1, m2 = samp
+    den = m0 - 2 * m1 + m2
+    off = np.where(den < 0, 0.5 * (m0 - m2) / np.where(den < 0, den, -1.0), 0.0)
+    off = np.clip(off, -0.5, 0.5).astype(np.float32)
+    return p + off[:, None] * dirs
 
 
 def _default_surface_roi(pts_rel: np.ndarray, dirs: np.ndarray, corner, shape):
@@ -268,7 +293,7 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
         sel = np.linspace(0, len(xs) - 1, max_points).astype(int)
         xs, ys, m = xs[sel], ys[sel], m[sel]
     dirs = np.stack([gx[ys, xs] / m, gy[ys, xs] / m], 1).astype(np.float32)
-    pts = np.stack([xs - cx, ys - cy], 1).astype(np.float32)
+    pts = _subpixel_edges(mag, xs, ys, dirs) - np.array([cx, cy], np.float32)
 
     if surface_roi is None:
         surface_roi = _default_surface_roi(pts, dirs, (cx, cy), gray.shape)

@@ -37,7 +37,8 @@ from vision.corner.model import POLARITIES, CornerModel
 log = logging.getLogger(__name__)
 
 DEFAULT_MIN_SCORE = 0.7   # the documented default operating point (docs/CORNER_MATCHER.md)
-N_CANDIDATES = 10
+N_CANDIDATES = 8
+SUBPIX_RANGE = 3.0  # px searched along each template normal in the sub-pixel fit
 
 
 @dataclass(frozen=True)
@@ -75,11 +76,22 @@ def _rot(a_rad: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]], np.float32)
 
 
+_RIDGE = np.ones((3, 3), np.uint8)
+
+
 def _unit(gx, gy, thr):
+    """Gradients divided by the largest magnitude in their 3x3 neighbourhood.
+
+    On an edge's ridge this is the unit gradient (the cosine of the orientation
+    difference, contrast-invariant as in SBM); beside the ridge it falls off with
+    the edge profile, so the score peaks sharply at the edge instead of forming
+    a plateau as wide as the blurred edge.  Below ``thr`` a point has no orientation.
+    """
     mag = cv2.magnitude(gx, gy)
+    lm = cv2.dilate(mag, _RIDGE)
     ok = mag >= thr
     inv = np.zeros_like(mag)
-    np.divide(1.0, mag, out=inv, where=ok)
+    np.divide(1.0, lm, out=inv, where=ok)
     return gx * inv, gy * inv
 
 
@@ -227,10 +239,10 @@ def _thin(pts, dirs, n_max):
 
 
 def _refine_level(model, img_l, lev, x, y, a_deg, step_deg, polarity, sigma, greedy=None,
-                  n_max=600):
+                  n_max=600, win=2):
     pts, dirs = _thin(*model.level(lev), n_max)
-    roi = _Roi(img_l, x, y, float(np.abs(pts).max()) * 1.5, 4, sigma, model.min_contrast)
-    off = np.arange(-2, 3)
+    roi = _Roi(img_l, x, y, float(np.abs(pts).max()) * 1.5, 2 + win, sigma, model.min_contrast)
+    off = np.arange(-win, win + 1)
     gx_, gy_ = np.meshgrid(off + round(x), off + round(y))
     xs, ys = gx_.ravel().astype(np.float32), gy_.ravel().astype(np.float32)
     angs = a_deg + np.arange(-2, 3) * step_deg
@@ -249,7 +261,7 @@ def _refine_level(model, img_l, lev, x, y, a_deg, step_deg, polarity, sigma, gre
 # -- sub-pixel --------------------------------------------------------------------------
 def _subpixel(model, roi, x, y, a_deg, polarity, sign, iters=3, n_max=400):
     pts, dirs = _thin(model.points_xy, model.dirs_xy, n_max)
-    s = np.arange(-3.0, 3.01, 0.5, dtype=np.float32)
+    s = np.arange(-SUBPIX_RANGE, SUBPIX_RANGE + 0.01, 0.5, dtype=np.float32)
     cx, cy, a = x, y, math.radians(a_deg)
     for _ in range(iters):
         R = _rot(a)
@@ -387,14 +399,29 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
     if W < bx1 - bx0 or H < by1 - by0:
         raise ImageError(f"image {W}x{H} is smaller than the template "
                          f"({bx1 - bx0:.0f}x{by1 - by0:.0f} px)")
-    L = model.auto_levels(gray.shape) if num_levels is None else max(0, int(num_levels))
+    full = a1 - a0 >= 360.0 - 1e-9
+    L = (model.auto_levels(gray.shape, min_radius_px=20.0 if full else 40.0)
+         if num_levels is None else max(0, int(num_levels)))
     pyr = _pyramid(gray, L)
     r0 = model.radius_px
     need_shape = 0.0 if lam <= 0 else max(0.0, (min_score - (1.0 - lam)) / lam)
 
     step_L = math.degrees(1.5 / max(r0 / 2 ** L, 1.0)) if L > 0 else math.degrees(1.0 / r0)
-    cands = _coarse(model, pyr[L], L, _angles(a0, a1, step_L), polarity, n_candidates,
+    cands = _coarse(model, pyr[L], L, _angles(a0, a1, step_L), polarity, 3 * n_candidates,
                     0.5 * need_shape)
+    # rank the coarse maxima by the hybrid score already: the surface score is cheap at a
+    # few poses, and it is what tells the plate from film corners and half-matches along
+    # a straight edge, which crowd the shape-only ranking
+    if lam < 1:
+        ranked = []
+        for (x, y, a, f) in cands:
+            xf, yf = _from_level(x, L), _from_level(y, L)
+            ranked.append((lam * max(f, 0.0) + (1 - lam) * surface_at(model, gray, xf, yf, a)[0],
+                           x, y, a, f))
+        ranked.sort(key=lambda r: -r[0])
+        cands = [(x, y, a, f) for _, x, y, a, f in ranked[:n_candidates]]
+    else:
+        cands = cands[:n_candidates]
     refined = []
     for (x, y, a, _) in cands:
         step = step_L
@@ -402,7 +429,8 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
         for lev in range(L - 1, 0, -1):
             step = math.degrees(1.0 / max(r0 / 2 ** lev, 1.0))
             x, y = 2 * x + 0.5, 2 * y + 0.5
-            x, y, a, score, roi = _refine_level(model, pyr[lev], lev, x, y, a, step, polarity, 1.0)
+            x, y, a, score, roi = _refine_level(model, pyr[lev], lev, x, y, a, step, polarity, 1.0,
+                                                win=3 if lev == L - 1 else 2)
         # x, y are now at level min(L, 1)
         x0f, y0f = (_from_level(x, 1), _from_level(y, 1)) if L > 0 else (x, y)
         s, tg, tl = surface_at(model, gray, x0f, y0f, a) if lam < 1 else (0.0, 0.0, 0.0)
@@ -412,7 +440,7 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
     matches: list[CornerMatch] = []
     greedy = (need_shape, float(np.clip(greediness, 0, 1))) if need_shape > 0 and greediness > 0 else None
     step0 = math.degrees(1.0 / r0)
-    for _, x, y, a, _ in refined[:max_matches + 2]:
+    for _, x, y, a, _ in refined[:max_matches + 3]:
         x, y, a, score, roi = _refine_level(model, gray, 0, x, y, a, step0, polarity,
                                             model.smooth_sigma, greedy)
         if score < 0:  # greedy search gave up: cannot reach min_score
