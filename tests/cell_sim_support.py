@@ -96,3 +96,28 @@ def fast_cfg(cfg: dict, data_dir, products=("1",)) -> dict:
                      vacuum_settle_s=0.05)
     cfg["drip"].update(speed_mm_s=1500.0, approach_speed_mm_s=500.0, accel_mm_s2=8000.0)
     return cfg
+
+
+def commission_drip(sim, cfg: dict) -> None:
+    """Teach the drip template (H4's nominal teach image) and add the drip camera's true
+    mapping to the calibration file."""
+    from calib.calibfile import load_calibration
+    from mocks.drip_scene import render_drip_scene, teach_scene
+    from vision.drip import MODEL_KIND, teach_drip
+    from vision.model_io import save_model
+    ts = teach_scene(angle_deg=0.0)
+    model = teach_drip(render_drip_scene(ts), (ts.parts[0].x_px, ts.parts[0].y_px), 0.0)
+    path = resolve_path(cfg, cfg["drip"]["model"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    arrays, meta = model.to_arrays()
+    save_model(path, MODEL_KIND, arrays, meta)
+    name = cfg["drip"]["camera"]
+    cm = sim.truth_camera(name)
+    Linv = np.linalg.inv(cm.L_px_per_mm)
+    M = np.eye(3)
+    M[:2, :2], M[:2, 2] = Linv, np.asarray(cm.centre_xy_mm, float) - Linv @ cm.principal_px
+    cal_path = resolve_path(cfg, cfg["cell"]["calibration"])
+    cal = load_calibration(cal_path) if cal_path.exists() else Calibration({}, {"name": "robot"})
+    cal.cameras[name] = CameraCalibration("drip", "affine2d", M, None,
+                                          {"mm_per_px": cm.mm_per_px}, {"rms_mm": 0.0})
+    save_calibration(cal_path, cal)
