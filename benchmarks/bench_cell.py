@@ -38,11 +38,30 @@ def _cfg(data_dir: str) -> dict:
     # controller, not the robot's speed (motion time is reported apart)
     cfg["dp"].update(speed_mm_s=1000.0, approach_speed_mm_s=300.0, accel_mm_s2=5000.0)
     cfg["drip"].update(speed_mm_s=1000.0, approach_speed_mm_s=300.0, accel_mm_s2=5000.0)
+    # only product 1 (the PLC emulator requests PRODUCT 0 = product 1)
+    cfg["dp"]["products"] = {"1": cfg["dp"]["products"]["1"]}
     return cfg
 
 
-def run_recipe(recipe: str, n: int, seed: int, data_dir: str, log=print) -> list:
+def commission_from_truth(recipe: str, seed: int, data_dir: str) -> None:
+    """Templates + calibration from the simulated world's truth (tests/cell_sim_support.py):
+    the figures then measure the controller, vision and robot, not the wizard."""
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from cell_sim_support import commission_dp, commission_drip
+    from mocks.sim_cell import SimCell
+    with SimCell(_cfg(data_dir), seed=seed, with_plc=False) as sim:
+        if recipe == "dp":
+            commission_dp(sim, sim.cfg)
+        else:
+            commission_drip(sim, sim.cfg)
+
+
+def run_recipe(recipe: str, n: int, seed: int, data_dir: str, log=print,
+               commission: str = "truth") -> list:
     cfg = _cfg(data_dir)
+    if commission == "truth":
+        commission_from_truth(recipe, seed, data_dir)
     recs = []
     with CellRun(cfg, recipe=recipe, cycles=n, seed=seed) as run:
         def on(r):
@@ -106,10 +125,13 @@ def _mark(v, target, lower_is_better=True):
     return "meets" if ok else "MISSES"
 
 
-def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict) -> str:
+def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
+             commission: str = "truth") -> str:
     T = TARGETS
     md = [f"## Cell (`benchmarks/bench_cell.py`)\n", f"Machine: {machine_line()}  ",
-          f"Command: `{cmd}`\n"]
+          f"Command: `{cmd}`  ", f"Commissioning: {commission} (truth = templates taught at "
+          "the true corner pixels and the world's true camera mapping, so the figures measure "
+          "controller + vision + robot, not the wizard)\n"]
     if dp:
         md += ["### DP assembly, simulated cell\n",
                f"{dp['cycles']} cycles: {dp['ok']} OK, {dp['ng']} NG, {dp['fault']} fault. "
@@ -153,6 +175,9 @@ def main(argv=None) -> int:
     ap.add_argument("--drip", type=int, default=200)
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--no-write", action="store_true")
+    ap.add_argument("--commission", choices=("truth", "wizard"), default="truth",
+                    help="templates and calibration from the world's truth (default) or by "
+                         "`cellctl calibrate --auto` (the wizard; DP only)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
     cmd = "python -m benchmarks.bench_cell " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -162,19 +187,22 @@ def main(argv=None) -> int:
         t0 = time.time()
         if args.dp:
             try:
-                dp = dp_figures(run_recipe("dp", args.dp, args.seed, d, lambda s: print(s, file=sys.stderr)))
+                dp = dp_figures(run_recipe("dp", args.dp, args.seed, d,
+                                               lambda s: print(s, file=sys.stderr),
+                                               args.commission))
             except Exception as exc:  # report what failed, keep the other half
                 errors["dp"] = f"{type(exc).__name__}: {exc}"
         if args.drip:
             try:
                 drip = drip_figures(run_recipe("drip", args.drip, args.seed, d,
-                                               lambda s: print(s, file=sys.stderr)))
+                                                   lambda s: print(s, file=sys.stderr),
+                                                   args.commission))
             except Exception as exc:
                 errors["drip"] = f"{type(exc).__name__}: {exc}"
         print(f"wall {time.time() - t0:.0f} s", file=sys.stderr)
     print(json.dumps({"dp": dp, "drip": drip, "errors": errors}, indent=1, default=str))
     if not args.no_write:
-        write_section("cell", markdown(cmd, dp, drip, errors))
+        write_section("cell", markdown(cmd, dp, drip, errors, args.commission))
     return 0 if not errors else 1
 
 
