@@ -135,7 +135,7 @@ def _coarse(model, img_l, lev, angles_deg, polarity, n_cand, thr):
     nb = 8 if polarity == "ignore_local_polarity" else 16
     period = math.pi if nb == 8 else 2 * math.pi
     pts, dirs = model.level(lev)
-    P = int(math.ceil(float(np.abs(pts).max()))) + 2
+    P = int(math.ceil(float(np.sqrt((pts.astype(np.float64) ** 2).sum(1)).max()))) + 2
     H, W = g.shape
     maps = np.zeros((nb, H + 2 * P, W + 2 * P), np.float32)
     for b in range(nb):
