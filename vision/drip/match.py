@@ -125,10 +125,16 @@ def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min
 
 
 def grid(center, dxy, dth):
+    """All poses center + (dx, dy, dth) for dx, dy in ``dxy`` and dth in ``dth``; (P, 3)."""
     cx, cy, ct = center
     dx = np.asarray(dxy, float)
-    g = np.array(np.meshgrid(cx + dx, cy + dx, ct + np.asarray(dth, float), indexing="ij"))
-    return g.reshape(3, -1).T
+    dt = np.asarray(dth, float)
+    n, m = len(dx), len(dt)
+    out = np.empty((n * n * m, 3))
+    out[:, 0] = np.repeat(cx + dx, n * m)
+    out[:, 1] = np.tile(np.repeat(cy + dx, m), n)
+    out[:, 2] = np.tile(ct + dt, n * n)
+    return out
 
 
 def hill_climb(ux, uy, pts, dirs, pose, stages, offset=(0.0, 0.0), pivot=None, scale=1.0):
