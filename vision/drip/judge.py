@@ -32,7 +32,6 @@ Two judges, both per overlapping pair:
 from __future__ import annotations
 
 import logging
-import math
 
 import cv2
 import numpy as np

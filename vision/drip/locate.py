@@ -51,7 +51,8 @@ class Match:
 
 
 def transform(pts: np.ndarray, pose) -> np.ndarray:
-    """Template px -> image px for pose (x, y, angle_deg)."""
+    """Template px -> image px for pose (x, y, angle_deg); x right, y down, positive
+    angle turns +x toward +y.  pts (N, 2) -> (N, 2) float64."""
     c, s = M.rot(pose[2])
     return np.stack([pose[0] + c * pts[:, 0] - s * pts[:, 1],
                      pose[1] + s * pts[:, 0] + c * pts[:, 1]], 1)

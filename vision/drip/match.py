@@ -24,7 +24,6 @@ pixels; x right, y down, positive angle turns +x toward +y.
 from __future__ import annotations
 
 import logging
-import math
 
 import cv2
 import numpy as np
@@ -64,7 +63,7 @@ def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min
     ux, uy : unit gradient images (H, W) float32.
     pts, dirs : (K, 2) template points (level px) and unit directions.
     poses : (P, 3) x, y (level px, in the coordinates of the full image at this
-        level), angle_deg.  With ``pivot`` (2,) the rotation is about that
+        level), angle_deg (x right, y down, positive turns +x toward +y).  With ``pivot`` (2,) the rotation is about that
         template point instead of the origin.
     offset : (x0, y0) of the patch ``ux`` within the level image.
     greediness, min_score : HALCON-style pruning on 4 blocks of points.
@@ -125,7 +124,10 @@ def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min
 
 
 def grid(center, dxy, dth):
-    """All poses center + (dx, dy, dth) for dx, dy in ``dxy`` and dth in ``dth``; (P, 3)."""
+    """All poses center + (dx, dy, dth) for dx, dy in ``dxy`` and dth in ``dth``; (P, 3).
+
+    Angles in degrees, x right, y down, positive turns +x toward +y.
+    """
     cx, cy, ct = center
     dx = np.asarray(dxy, float)
     dt = np.asarray(dth, float)
@@ -138,7 +140,8 @@ def grid(center, dxy, dth):
 
 
 def hill_climb(ux, uy, pts, dirs, pose, stages, offset=(0.0, 0.0), pivot=None, scale=1.0):
-    """Refine a pose over a sequence of (dxy list, dth list) grids; keep the best."""
+    """Refine a pose (x, y, angle_deg; x right, y down, positive turns +x toward +y)
+    over a sequence of (dxy list, dth list) grids; keep the best."""
     best = np.asarray(pose, float)
     best_s = float(score_poses(ux, uy, pts, dirs, best[None], offset, pivot=pivot,
                                scale=scale)[0])
