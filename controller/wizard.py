@@ -46,15 +46,15 @@ def _shift(p: Pose, dx=0.0, dy=0.0, dz=0.0) -> Pose:
 class WizardSettings:
     """What the wizard does (mm, deg, s); shown to the operator before any motion."""
 
-    grid_n: int = 4
-    grid_span_mm: float = 40.0          # full width of the grid in x and y
-    outside_mm: float = 25.0            # mark placed this far outside the module corner
+    grid_n: int = 4                     # grid points per axis
+    grid_span_mm: float = 60.0          # largest grid width along each module edge
+    inside_margin_mm: float = 4.0       # the mark keeps this far outside the module edges
     probe_mm: float = 3.0               # probe moves that measure the image direction
     coarse_deg: float = 0.5             # first rotations: a rough mark offset
     angles_deg: tuple = (-10.0, -5.0, 5.0, 10.0)   # rotations about the mark
-    speed_mm_s: float = 150.0
-    accel_mm_s2: float = 1500.0
-    settle_s: float = 0.05
+    speed_mm_s: float = 250.0
+    accel_mm_s2: float = 2500.0
+    settle_s: float = 0.02
     verify_poses: int = 3
     max_rms_mm: float = 0.02            # verdict thresholds
     max_view_mm: float = 0.08
@@ -247,8 +247,9 @@ class Wizard:
                  f"{self.dp['inspection_pose']} (mm, rotation vector deg)",
                  f"  pick a plate at the feed (approach {self.dp['approach_mm']} mm), mark = "
                  "its corner seen by each camera",
-                 f"  per camera: mark {s.outside_mm} mm outside the module corner, grid "
-                 f"{s.grid_n}x{s.grid_n} over {s.grid_span_mm} mm, rotations +-{s.coarse_deg} "
+                 f"  per camera: grid {s.grid_n}x{s.grid_n} over the fixture outside the module "
+                 f"corner ({s.inside_margin_mm} mm off its edges, up to {s.grid_span_mm} mm "
+                 f"or the image border), rotations +-{s.coarse_deg} "
                  f"deg about the tool, then {list(s.angles_deg)} deg about the mark, "
                  f"{s.verify_poses} verification poses",
                  f"  speed {s.speed_mm_s} mm/s, accel {s.accel_mm_s2} mm/s2; verdict: rms <= "
@@ -350,13 +351,13 @@ class Wizard:
         return np.array([g.x, g.y])
 
     def calibrate_camera(self, cam: str) -> CameraResult:
-        from calib.planar import fit_planar_mapping, grid_poses, views_from_poses
+        from calib.planar import PlannedPose, fit_planar_mapping, grid_poses, views_from_poses
         from controller.wizard_teach import guess_target_corner
         s, res = self.s, CameraResult(cam)
         insp = pose_from_cfg(self.prod.get("inspection_pose") or self.dp["inspection_pose"])
         self.move(insp)
         px0 = self._locate_rough(cam)
-        J = np.zeros((2, 2))
+        J = np.zeros((2, 2))          # image px per mm of TCP motion, measured by two probes
         for k in range(2):
             d = [0.0, 0.0]
             d[k] = s.probe_mm
@@ -366,41 +367,57 @@ class Wizard:
             raise CalibrationError(f"{cam}: the plate corner does not move in the image when "
                                    "the robot moves (is it the plate that is seen?)")
         px_per_mm = math.sqrt(abs(np.linalg.det(J)))
-        blm = guess_target_corner(self.target_img[cam])
-        a = math.radians(blm.angle_deg)
-        inward = np.array([math.cos(a) - math.sin(a), math.sin(a) + math.cos(a)]) / math.sqrt(2)
-        want = np.array([blm.x, blm.y]) - inward * s.outside_mm * math.sqrt(2) * px_per_mm
-        h, w = self.target_img[cam].shape[:2]
-        want = np.clip(want, s.margin_px, [w - s.margin_px, h - s.margin_px])
-        delta = np.linalg.solve(J, want - px0)
-        centre = _shift(insp, float(delta[0]), float(delta[1]))
+        grid_px = self._grid_px(cam, guess_target_corner(self.target_img[cam]), px_per_mm)
+        offs = np.linalg.solve(J, (grid_px - px0).T).T       # TCP offsets from insp, mm
+        poses = [_shift(insp, float(o[0]), float(o[1])) for o in offs]
+        mid = int(np.argmin(np.linalg.norm(grid_px - grid_px.mean(0), axis=1)))
+        poses.insert(0, poses.pop(mid))                       # the reference view first
+        centre = poses[0]
         res.ref_pose = centre
-        # grid span: the mark stays in view and outside the module
-        span = min(s.grid_span_mm, 2.0 * (s.outside_mm - 4.0))
-        for _ in range(20):
-            offs = np.array([[fx, fy] for fx in (-span / 2, span / 2) for fy in (-span / 2, span / 2)])
-            q = want + offs @ J.T
-            if q[:, 0].min() >= s.margin_px and q[:, 1].min() >= s.margin_px and \
-                    q[:, 0].max() <= w - s.margin_px and q[:, 1].max() <= h - s.margin_px:
-                break
-            span *= 0.85
         self.move(centre)
         model = self.plate_model(cam, self.grab(cam))
-        plan = grid_poses(centre, span, s.grid_n, angles_deg=())
-        plan += [pp for pp in grid_poses(centre, span, s.grid_n,
-                                         angles_deg=(-s.coarse_deg, s.coarse_deg),
+        plan = [PlannedPose(p, 0.0, "grid") for p in poses]
+        plan += [pp for pp in grid_poses(centre, 1.0, 2, angles_deg=(-s.coarse_deg, s.coarse_deg),
                                          rotate_at="centre") if pp.kind == "rotation"]
         views = self._run_views(cam, model, plan, "grid + coarse", res)
         fit1 = self._fit(views, centre, fit_planar_mapping, views_from_poses)
-        fine = [pp for pp in grid_poses(centre, span, s.grid_n, angles_deg=s.angles_deg,
+        fine = [pp for pp in grid_poses(centre, 1.0, 2, angles_deg=s.angles_deg,
                                         mark_offset_mm=fit1.mark_offset_mm, rotate_at="centre")
                 if pp.kind == "rotation"]
         views += self._run_views(cam, model, fine, "rotations", res)
         res.views = views
         res.fit = self._fit(views, centre, fit_planar_mapping, views_from_poses)
+        span = float(np.ptp(offs, axis=0).min())
         self._verify(cam, model, res, span)
         self._verdict(res)
         return res
+
+    def _grid_px(self, cam: str, blm, px_per_mm: float) -> np.ndarray:
+        """Mark positions (px) of the grid: the fixture quadrant outside the module corner,
+        ``inside_margin_mm`` off the module's edges, up to the image border (less the
+        margin) or ``grid_span_mm``."""
+        s = self.s
+        h, w = self.target_img[cam].shape[:2]
+        a = math.radians(blm.angle_deg)
+        e1, e2 = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
+        c = np.array([blm.x, blm.y])
+        lo = s.inside_margin_mm * px_per_mm
+
+        def inside(q):
+            return s.margin_px <= q[0] <= w - s.margin_px and s.margin_px <= q[1] <= h - s.margin_px
+
+        hi = [s.grid_span_mm * px_per_mm + lo] * 2
+        for k, d in enumerate((e1, e2)):
+            while hi[k] > lo + 40 and not inside(c - hi[k] * d - lo * (e2 if k == 0 else e1)):
+                hi[k] *= 0.95
+        while hi[0] > lo + 40 and not inside(c - hi[0] * e1 - hi[1] * e2):
+            hi = [0.95 * hi[0], 0.95 * hi[1]]
+        if min(hi) < lo + 40:
+            raise CalibrationError(f"{cam}: no room for a calibration grid outside the module "
+                                   "corner (is the corner near the image border?)")
+        n = max(2, int(s.grid_n))
+        return np.array([c - u * e1 - v * e2 for v in np.linspace(lo, hi[1], n)
+                         for u in np.linspace(lo, hi[0], n)])
 
     def _run_views(self, cam, model, plan, label, res) -> list[View]:
         out = []

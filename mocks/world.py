@@ -569,6 +569,8 @@ class World:
         if vp is not None:
             p, da, db = self._corner(vp[0], self.corner_cfg[cam]["plate_corner_mm"])
             x, y, a = self.cams[cam].corner_in_image(p, da, db)
+            if plate_shift_px is not None:
+                x, y = x + float(plate_shift_px[0]), y + float(plate_shift_px[1])
             plate = CornerPose(x, y, a)
         # the scene's own seed stays: its textures are fixed to the parts (the sensor noise
         # is added per grab by :meth:`render`)
