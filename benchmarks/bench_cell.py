@@ -191,6 +191,7 @@ def main(argv=None) -> int:
                                                lambda s: print(s, file=sys.stderr),
                                                args.commission))
             except Exception as exc:  # report what failed, keep the other half
+                logging.getLogger(__name__).exception("dp benchmark failed")
                 errors["dp"] = f"{type(exc).__name__}: {exc}"
         if args.drip:
             try:
@@ -198,6 +199,7 @@ def main(argv=None) -> int:
                                                    lambda s: print(s, file=sys.stderr),
                                                    args.commission))
             except Exception as exc:
+                logging.getLogger(__name__).exception("drip benchmark failed")
                 errors["drip"] = f"{type(exc).__name__}: {exc}"
         print(f"wall {time.time() - t0:.0f} s", file=sys.stderr)
     print(json.dumps({"dp": dp, "drip": drip, "errors": errors}, indent=1, default=str))
