@@ -128,7 +128,7 @@ SCHEMA: dict[str, Any] = {
         "divergence_factor": Field("float", 1.5, min=1.0, max=100,
                                    doc="a residual this many times the previous one "
                                        "(and above tolerance) is divergence, NG 102"),
-        "max_fit_error_mm": Field("float", 1.0, min=0.01, max=100,
+        "max_fit_error_mm": Field("float", 0.5, min=0.01, max=100,
                                   doc="two corners whose distance disagrees with the "
                                       "product's geometry by more: part/target not found"),
         "speed_mm_s": Field("float", 250.0, min=1, max=3000, doc="transfer moves"),
