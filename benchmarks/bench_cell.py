@@ -128,7 +128,7 @@ def _mark(v, target, lower_is_better=True):
 def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
              commission: str = "truth") -> str:
     T = TARGETS
-    md = [f"## Cell (`benchmarks/bench_cell.py`)\n", f"Machine: {machine_line()}  ",
+    md = ["## Cell (`benchmarks/bench_cell.py`)\n", f"Machine: {machine_line()}  ",
           f"Command: `{cmd}`  ", f"Commissioning: {commission} (truth = templates taught at "
           "the true corner pixels and the world's true camera mapping, so the figures measure "
           "controller + vision + robot, not the wizard)\n"]

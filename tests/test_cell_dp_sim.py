@@ -15,10 +15,8 @@ import numpy as np
 import pytest
 
 from cell_sim_support import commission_dp, fast_cfg
-from controller import plc_map as pm
 from controller.cell.session import CellSession
 from controller.config import load_config
-from controller.devices.plc_modbus import RegisterServer
 from mocks.sim_cell import SimCell
 from test_cell_handshake import BASE, C, S, Plc
 

@@ -11,7 +11,6 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from controller.cli import main
 from controller.cyclelog import CycleLog

@@ -141,11 +141,12 @@ class CellRun:
         elif self.inject is not None and self.inject.items:
             raise CellError("--inject needs the simulated cell (a config with sim:// devices)")
         self.cfg = cfg
-        start_hook = None
-        if self.inject is not None and self.sim is not None:
-            def start_hook(rep):
-                self.inject.on_cycle_start(rep, self.sim, cfg)
-        self.session = CellSession(cfg, on_cycle=self._q.put, on_cycle_start=start_hook).start()
+        plan, sim = self.inject, self.sim
+
+        def start_hook(rep):
+            plan.on_cycle_start(rep, sim, cfg)
+        hook = start_hook if (plan is not None and sim is not None) else None
+        self.session = CellSession(cfg, on_cycle=self._q.put, on_cycle_start=hook).start()
 
     def _ensure_calibrated(self, cfg: dict) -> None:
         """Simulated cell only: `cellctl calibrate --auto` when no calibration exists."""
