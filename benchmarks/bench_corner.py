@@ -218,7 +218,9 @@ def _plots(results, example):
 
 
 def _report(results, ext, cmd, n_pos, n_neg):
-    lines = [f"Machine: {machine_line()}", "", f"Command: `{cmd}`", "",
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    lines = [f"Machine: {machine_line()}; load average at the end {load:.1f} "
+             "(the machine was shared with other jobs: timings are inflated)", "", f"Command: `{cmd}`", "",
              f"Rendered scenes: {n_pos} positives + {n_neg} negatives per difficulty at 2592x1944, "
              "teaching from one medium teaching scene; top-1 per image; right = within 30 px. "
              f"Default operating point: min score {DEFAULT_MIN_SCORE}.", ""]
@@ -258,10 +260,16 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="20 positives + 8 negatives per difficulty")
     ap.add_argument("--no-linemod", action="store_true")
+    ap.add_argument("--positives", type=int, default=None, help="positives per difficulty (default 200)")
+    ap.add_argument("--negatives", type=int, default=None, help="negatives per difficulty (default 40)")
     args = ap.parse_args(argv)
     n_pos, n_neg = (20, 8) if args.quick else (200, 40)
+    n_pos = args.positives or n_pos
+    n_neg = args.negatives or n_neg
     cmd = ".venv/bin/python -m benchmarks.bench_corner" + (" --quick" if args.quick else "") \
-        + (" --no-linemod" if args.no_linemod else "")
+        + (" --no-linemod" if args.no_linemod else "") \
+        + (f" --positives {args.positives}" if args.positives else "") \
+        + (f" --negatives {args.negatives}" if args.negatives else "")
     results, example, _ = run_dp(n_pos, n_neg, not args.no_linemod)
     ext = run_external()
     _plots(results, example)

@@ -171,11 +171,18 @@ def _coarse(model, img_l, lev, angles_deg, polarity, n_cand, thr):
 class _Roi:
     """Unit gradients of a window of one pyramid level around a pose."""
 
-    def __init__(self, img_l, x, y, radius, margin, sigma, thr):
+    def __init__(self, img_l, x, y, pts, a_deg, margin, sigma, thr):
+        """Window = bounding box of the template points rotated by ``a_deg`` about (x, y),
+        plus ``margin`` px (the search window, the angle slack and the filters)."""
         H, W = img_l.shape
-        r = int(math.ceil(radius)) + margin
-        self.x0, self.y0 = max(0, int(x) - r), max(0, int(y) - r)
-        x1, y1 = min(W, int(x) + r + 1), min(H, int(y) + r + 1)
+        q = pts @ _rot(math.radians(a_deg)).T
+        lo, hi = q.min(0), q.max(0)
+        m = margin + int(math.ceil(4 * sigma)) + 2
+        self.x0, self.y0 = max(0, int(math.floor(x + lo[0])) - m), max(0, int(math.floor(y + lo[1])) - m)
+        x1 = min(W, int(math.ceil(x + hi[0])) + m + 1)
+        y1 = min(H, int(math.ceil(y + hi[1])) + m + 1)
+        if x1 - self.x0 < 4 or y1 - self.y0 < 4:  # pose far outside the image
+            self.x0, self.y0, x1, y1 = 0, 0, min(W, 4), min(H, 4)
         g = img_l[self.y0:y1, self.x0:x1].astype(np.float32)
         self.gx, self.gy = gradients(g, sigma)
         self.ux, self.uy = _unit(self.gx, self.gy, thr)
@@ -241,7 +248,10 @@ def _thin(pts, dirs, n_max):
 def _refine_level(model, img_l, lev, x, y, a_deg, step_deg, polarity, sigma, greedy=None,
                   n_max=600, win=2):
     pts, dirs = _thin(*model.level(lev), n_max)
-    roi = _Roi(img_l, x, y, float(np.abs(pts).max()) * 1.5, 2 + win, sigma, model.min_contrast)
+    # angle slack: +-2 steps turn the farthest point by ~2 px at this level
+    roi = _Roi(img_l, x, y, pts, a_deg, win + 3 + int(math.ceil(math.radians(2 * step_deg)
+                                                               * float(np.abs(pts).max()))),
+               sigma, model.min_contrast)
     off = np.arange(-win, win + 1)
     gx_, gy_ = np.meshgrid(off + round(x), off + round(y))
     xs, ys = gx_.ravel().astype(np.float32), gy_.ravel().astype(np.float32)
