@@ -66,6 +66,14 @@ class WizardSettings:
     polarity: str = "ignore_local_polarity"
     seed: int = 1
     grab_timeout_s: float = 5.0
+    # drip camera (its position is not in the config: the conveyor field's centre)
+    drip_centre_mm: tuple = (650.0, 700.0)
+    drip_hold_above_mm: float = 5.0     # the held part this far above its lying height
+    drip_grid_n: int = 3
+    drip_span_mm: float = 240.0
+    drip_angles_deg: tuple = (-60.0, -30.0, 30.0, 60.0)
+    drip_outlier_mm: float = 0.5
+    drip_max_rms_mm: float = 0.3
 
 
 class Interrupted(CellError):
@@ -137,6 +145,8 @@ class CameraResult:
         f = self.fit
         out = {"passed": self.passed, "reasons": self.reasons, "views": len(self.views),
                "missed": self.missed, "verify_mm": [round(v, 5) for v in self.verify_mm]}
+        if getattr(self, "light_level", None) is not None:
+            out.update(light_level=self.light_level, light_reason=self.light_reason)
         if f is not None:
             s = f.summary()
             out.update(rms_mm=s["rms_mm"], max_mm=s["max_mm"], inliers=s["inliers"],
@@ -178,15 +188,19 @@ class Wizard:
                                    f"({', '.join(sorted(prods))})")
         self.prod = prods[self.product]
         dp_cams = sorted(self.prod["cameras"])
-        self.cameras = list(cameras) if cameras else dp_cams
-        for c in self.cameras:
-            if c not in dp_cams:
-                raise CalibrationError(f"camera {c!r} is not a DP camera of product "
-                                       f"{self.product} (have {', '.join(dp_cams)}); the drip "
-                                       "camera is calibrated with `cellctl calibrate --camera "
-                                       f"{c}` once its mapping step exists")
+        drip_cams = [n for n, c in cfg["cameras"].items() if c.get("role") == "drip"]
+        chosen = list(cameras) if cameras else dp_cams + drip_cams
+        for c in chosen:
             if c not in cfg["cameras"]:
-                raise CalibrationError(f"camera {c!r} is not configured in [cameras]")
+                raise CalibrationError(f"camera {c!r} is not configured in [cameras] (have "
+                                       f"{', '.join(sorted(cfg['cameras']))})")
+            if c not in dp_cams and c not in drip_cams:
+                raise CalibrationError(f"camera {c!r} is neither a DP camera of product "
+                                       f"{self.product} ({', '.join(dp_cams)}) nor a drip camera")
+        self.cameras = [c for c in chosen if c in dp_cams]
+        self.drip_cameras = [c for c in chosen if c in drip_cams]
+        self.operator = None
+        self.light = None
         rel = self.prod.get("calibration") or cfg["cell"]["calibration"]
         self.output = Path(output) if output else resolve_path(cfg, rel)
         self.reteach = reteach
@@ -208,11 +222,15 @@ class Wizard:
                                    workspace_min_mm=r["workspace_min_mm"],
                                    workspace_max_mm=r["workspace_max_mm"])
         self.robot.open()
-        for c in self.cameras:
+        for c in self.cameras + self.drip_cameras:
             cam = create_device("camera", self.cfg["cameras"][c]["url"], name=c,
                                 key=f"cameras.{c}.url")
             cam.open()
             self.devs[c] = cam
+        if self.drip_cameras:
+            self.light = create_device("light", self.cfg["light"]["url"], name="light",
+                                       key="light.url")
+            self.light.open()
 
     def close(self) -> None:
         for cam in self.devs.values():
@@ -221,6 +239,12 @@ class Wizard:
             except CellError as exc:
                 log.warning("closing %s: %s", cam.name, exc)
         self.devs = {}
+        if self.light is not None:
+            try:
+                self.light.close()
+            except CellError as exc:
+                log.warning("closing the light: %s", exc)
+            self.light = None
         if self.robot is not None:
             try:
                 self.robot.close()
@@ -495,18 +519,27 @@ class Wizard:
             if not self.p.ask("Start? The robot will move.", True):
                 raise Interrupted("the operator did not start the calibration")
             home = pose_from_cfg(self.dp["home_pose"])
-            self.move(home)
-            for c in self.cameras:
-                self.target_img[c] = self.grab(c)
-                self.target_model(c)
-            self.pick_plate()
             results = {}
-            for c in self.cameras:
-                results[c] = self.calibrate_camera(c)
-                if self.on_camera_done is not None:
-                    self.on_camera_done(c, results[c])
-            self.return_plate()
-            self.move(home)
+            if self.cameras:
+                self.move(home)
+                for c in self.cameras:
+                    self.target_img[c] = self.grab(c)
+                    self.target_model(c)
+                self.pick_plate()
+                for c in self.cameras:
+                    results[c] = self.calibrate_camera(c)
+                    if self.on_camera_done is not None:
+                        self.on_camera_done(c, results[c])
+                self.return_plate()
+                self.move(home)
+            if self.drip_cameras:
+                from controller.wizard_drip import Operator, calibrate_drip
+                operator = self.operator or Operator(self.p)
+                for c in self.drip_cameras:
+                    results[c] = calibrate_drip(self, c, operator)
+                    if self.on_camera_done is not None:
+                        self.on_camera_done(c, results[c])
+                self.move(pose_from_cfg(self.cfg["drip"]["home_pose"]))
             passed = all(r.passed for r in results.values())
             written = False
             if passed or self.p.ask("Not every camera passed. Write the calibration anyway?",
@@ -548,12 +581,32 @@ class Wizard:
                                       or self.dp["inspection_pose"]).z_mm)
         for c, r in results.items():
             scheme = self.cfg["cameras"][c]["url"].split("://", 1)[0]
+            if c in self.drip_cameras:
+                cams[c] = _drip_calibration(r, {"name": c, "scheme": scheme},
+                                            float(self.cfg["drip"]["pick_z_mm"]))
+                continue
             cams[c] = dp_camera_from_fit(
                 r.fit, device={"name": c, "scheme": scheme}, plane_z_mm=plane_z,
                 ref_pose=r.ref_pose,
                 extra_residuals={"verify_mm": r.verify_mm, "missed": r.missed,
                                  "passed": r.passed})
         save_calibration(self.output, Calibration(cams, {"name": "robot"}))
+
+
+def _drip_calibration(r: CameraResult, device: dict, plane_z_mm: float):
+    """The drip camera's entry: grasp-point pixel -> base xy on the conveyor plane."""
+    from calib.calibfile import CameraCalibration
+    f = r.fit
+    M = np.vstack([np.asarray(f.A_base_px, float), [0.0, 0.0, 1.0]])
+    s = f.summary()
+    params = {"plane_z_mm": plane_z_mm, "mark_offset_mm": s["mark_offset_mm"],
+              "mm_per_px": s["mm_per_px"], "mirrored": s["mirrored"],
+              "light_level": r.light_level, "light_reason": r.light_reason}
+    residuals = {k: s[k] for k in ("rms_mm", "max_mm", "inliers", "views", "outliers")}
+    residuals["per_view_mm"] = [float(v) for v in f.residuals_mm]
+    residuals["passed"] = r.passed
+    return CameraCalibration("drip", "affine2d", M, None, params, residuals, device,
+                             time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
 
 
 def _fmt(p: Pose | None) -> str:

@@ -303,3 +303,21 @@ class SimCell:
 
 def _scheme(url: str) -> str:
     return url.split("://", 1)[0].lower() if "://" in url else ""
+
+
+class SimOperator:
+    """The person at the simulated cell: does by hand what the wizard asks, and points at
+    what the wizard asks to be pointed at (from where it put the part itself)."""
+
+    def __init__(self, sim: SimCell):
+        self.sim = sim
+
+    def do(self, action: str, text: str) -> None:
+        log.info("simulated operator: %s", text)
+        self.sim._need().command("operator", action=action)
+
+    def point(self, what: str, image) -> tuple[float, float, float]:
+        held = (self.sim.truth().get("held") or {}).get("drip_px")
+        if not held:
+            raise CellError(f"the simulated operator cannot point at {what}: no part held")
+        return held["x_px"], held["y_px"], held["angle_deg"]

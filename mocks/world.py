@@ -558,6 +558,32 @@ class World:
         dth = math.degrees(math.remainder(plate.theta_rad - self.target.theta_rad, 2 * math.pi))
         return PlaceTruth(float(d.max()), abs(dth), d.tolist(), plate.as_list(), self.target.as_list())
 
+    # -- what an operator does by hand (the simulated operator of the wizard) -------------------------
+    def operator(self, action: str) -> dict:
+        """``clear_conveyor``: take every part off the conveyor; ``hand_drip_part``: hang one
+        nominal drip chamber on the gripper (vacuum on), a few mm off the tool axis, at a
+        random angle; returns where its grasp point shows in the drip camera (px, deg)."""
+        from mocks.drip_scene import DripPartSpec
+        if action == "clear_conveyor":
+            self.drip = dataclasses.replace(self.drip, parts=[])
+            return {}
+        if action == "hand_drip_part":
+            if not self.vacuum or self.held is not None or self.tcp is None:
+                raise ValueError("hand a part only to an empty gripper with the vacuum on")
+            off = Pose2D(*self.rng.uniform(-2.0, 2.0, 2), float(self.rng.uniform(-math.pi, math.pi)))
+            self.held = Held("drip", off, -1, DripPartSpec(0.0, 0.0, 0.0))
+            return self.held_drip_px() or {}
+        raise ValueError(f"unknown operator action {action!r}")
+
+    def held_drip_px(self) -> dict | None:
+        """Where the held drip part's grasp point appears (distorted px) and its image angle."""
+        if self.held is None or self.held.kind != "drip" or self.tcp is None:
+            return None
+        pose = tcp_pose2d(self.tcp).compose(self.held.offset)
+        d = self.drip_cam.base_to_pixel([pose.x_mm, pose.y_mm])[0]
+        return {"x_px": float(d[0]), "y_px": float(d[1]),
+                "angle_deg": self.drip_cam.image_angle_deg(pose.theta_rad)}
+
     # -- rendering -------------------------------------------------------------------------------------
     def dp_scene_for(self, cam: str, seed: int, plate_shift_px=None):
         """The DpScene camera ``cam`` sees now (ideal image, before distortion);
@@ -629,7 +655,8 @@ class World:
             "tcp_pose": None if self.tcp is None else list(self.tcp.as_tuple()),
             "vacuum": self.vacuum,
             "held": None if self.held is None else {"kind": self.held.kind,
-                                                    "offset": self.held.offset.as_list()},
+                                                    "offset": self.held.offset.as_list(),
+                                                    "drip_px": self.held_drip_px()},
             "plate_pose": None if pp is None else pp.as_list(),
             "corners_px": {n: {"target": self.true_corner_px(n, "target"),
                                "plate": self.true_corner_px(n, "plate")} for n in self.cams},

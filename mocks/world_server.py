@@ -26,6 +26,8 @@ when the reply has ``"nbytes": N > 0`` exactly N raw bytes follow the line.
 ``set_product``     ``product``: the variant (camera servo positions).
 ``set_light``       ``level``: backlight level seen by the drip camera (0-255).
 ``set``             ``detection_noise_px``: per-grab jitter of rendered corners.
+``operator``        ``action``: what a person does by hand ("clear_conveyor",
+                    "hand_drip_part"), for the wizard's simulated operator.
 ``fault``           ``camera``, ``kind`` ("timeout" | "corrupt" | "shift"), ``count``
                     (grabs affected, default 1), ``hold_s`` (timeout, default 5),
                     ``shift_px`` (shift: the plate corner drawn displaced by [dx, dy]
@@ -128,6 +130,9 @@ class WorldService:
                 w.set_product(str(req["product"]))
                 w.new_cycle()
                 return {"product": w.product}, b""
+            if cmd == "operator":
+                self.poll_now()
+                return {"result": _jsonable(w.operator(str(req.get("action"))))}, b""
             if cmd == "set_light":
                 w.drip_light_level = int(req["level"])
                 return {}, b""

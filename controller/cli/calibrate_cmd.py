@@ -76,6 +76,8 @@ def run(args) -> int:
         wiz = Wizard(cfg, prompter, cameras=args.calib_cameras or None, output=args.output,
                      settings=settings, product=args.product, reteach=args.reteach)
         if sim is not None:
+            from mocks.sim_cell import SimOperator
+            wiz.operator = SimOperator(sim)
             wiz.on_camera_done = lambda cam, res: truth.__setitem__(cam, sim_truth(sim, wiz, cam, res))
         summary = wiz.run()
     finally:
@@ -104,6 +106,8 @@ def sim_truth(sim, wiz, cam: str, res) -> dict:
     from calib.geometry import Pose
     from mocks.world import tcp_pose2d
     out = {"truth_error_mm": sim.truth_mapping_error_mm(cam, res.fit.pixel_to_base)}
+    if cam in wiz.drip_cameras:
+        return out
     t = sim.truth()
     if t.get("held") and t["held"]["kind"] == "plate":
         ox, oy, oth = t["held"]["offset"]
