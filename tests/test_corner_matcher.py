@@ -112,3 +112,26 @@ def test_colour_input_uses_bgr_weights(taught):
     bgr = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
     a, b = find_corner(model, gray, min_score=0), find_corner(model, bgr, min_score=0)
     assert (a.x, a.y, a.angle_deg) == pytest.approx((b.x, b.y, b.angle_deg))
+
+
+def test_default_threshold_accepts_the_plate_and_rejects_the_negative(taught):
+    from vision.corner import DEFAULT_MIN_SCORE
+    sc, model = taught
+    moved = dataclasses.replace(sc, seed=21, plate=CornerPose(sc.plate.x_px + 12.0, sc.plate.y_px - 9.0,
+                                                             sc.plate.angle_deg - 3.0))
+    assert find_corner(model, render_dp_scene(moved)) is not None
+    assert find_corner(model, render_dp_scene(dataclasses.replace(sc, plate=None, seed=22))) is None
+    assert DEFAULT_MIN_SCORE > 0
+
+
+def test_several_matches_respect_max_overlap_and_greediness_keeps_the_best(taught):
+    from vision.corner.search import _overlap
+    sc, model = taught
+    img = render_dp_scene(dataclasses.replace(sc, seed=23))
+    ms = find_corners(model, img, min_score=0, max_matches=3, max_overlap=0.3)
+    assert 1 <= len(ms) <= 3
+    assert all(_overlap(model, a, b) <= 0.3 for i, a in enumerate(ms) for b in ms[i + 1:])
+    assert [m.score for m in ms] == sorted([m.score for m in ms], reverse=True)
+    safe = find_corner(model, img, min_score=0.5, greediness=0.0)
+    greedy = find_corner(model, img, min_score=0.5, greediness=1.0)
+    assert math.hypot(safe.x - greedy.x, safe.y - greedy.y) < 0.05
