@@ -30,7 +30,7 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
     from controller.cli.calibrate_cmd import sim_truth
     from controller.config import load_config
     from controller.wizard import Prompter, Wizard
-    from mocks.sim_cell import SimCell
+    from mocks.sim_cell import SimCell, SimOperator
     import tempfile
     from pathlib import Path
 
@@ -40,6 +40,7 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
     with SimCell(cfg0, seed=seed, noise_mm=0.03, world={"detection_noise_px": noise_px},
                  with_plc=False) as sim:
         wiz = Wizard(sim.cfg, Prompter(auto=True, stream=open("/dev/null", "w")))
+        wiz.operator = SimOperator(sim)
         truth: dict = {}
         wiz.on_camera_done = lambda cam, res: truth.__setitem__(cam, sim_truth(sim, wiz, cam, res))
         injected = {}
@@ -120,6 +121,13 @@ def _plate_pose_errors(sim, wiz, results, seed: int, n: int = 5) -> dict:
     return {"n": len(pos_err), "centre_mm": pos_err, "angle_deg": ang_err}
 
 
+def _load() -> str:
+    try:
+        return open("/proc/loadavg").read().split()[0]
+    except OSError:
+        return "n/a"
+
+
 def _fmt(v, nd=4):
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{nd}f}"
 
@@ -162,15 +170,18 @@ def main(argv=None) -> int:
         "Set-up: embedded simulated cell (UR emulator, ISO repeatability 0.03 mm = "
         "0.0083 mm per axis, unobservable by the controller; "
         f"{args.noise_px} px extra corner jitter per grab; lens distortion up to 0.3 px), "
-        "`cellctl calibrate --auto` for dp1 (normal) and dp2 (mirrored image); mark = the "
-        "held plate's corner; one bad detection (9 px) injected into dp1's grid.",
+        "`cellctl calibrate --auto` for dp1 (normal) and dp2 (mirrored image) -- mark = the "
+        "held plate's corner; one bad detection (9 px) injected into dp1's grid -- and for "
+        "the drip camera (backlight sweep, a held drip chamber as the mark; 0.2 mm/px over "
+        "518 x 389 mm). The rotation-centre error of the drip camera is not measured.",
         "",
         "| seed | camera | truth_error_mm (<= 0.02) | rotation-centre error mm (<= 0.05) | "
         "rms mm | max mm | inliers | mirrored | verdict |",
         "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        f"- wizard wall time (both cameras, target < 60 s): "
+        f"- wizard wall time (all three cameras, target < 60 s), with the machine's load "
+        f"average (other jobs share its 2 cores) {_load()}: "
         f"{', '.join(f'{w:.1f}' for w in walls)} s",
         f"- bad detection injected in dp1's grid rejected and reported: "
         f"{', '.join(str(r['bad_detection_rejected']) for r in runs)} "

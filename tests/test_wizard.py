@@ -119,3 +119,30 @@ def _interrupt_and_check(p, ctl, err, t, previous, before):
     assert st["digital_out"][0]                     # the plate is not dropped
     assert previous.read_bytes() == before          # the previous calibration untouched
     assert load_calibration(previous).camera("dp1").role == "dp"
+
+
+@pytest.mark.slow
+def test_wizard_drip_step_sweeps_the_light_teaches_and_maps_the_conveyor(tmp_path):
+    from controller.wizard import Prompter, Wizard, WizardSettings
+    from mocks.sim_cell import SimOperator
+    cfg = load_config()
+    cfg["cell"]["data_dir"] = str(tmp_path / "var")
+    settings = WizardSettings(drip_grid_n=2, drip_angles_deg=(-45.0, 45.0))
+    with SimCell(cfg, seed=4, with_plc=False) as sim:
+        with open(os.devnull, "w") as quiet:
+            wiz = Wizard(sim.cfg, Prompter(auto=True, stream=quiet), cameras=["drip"],
+                         settings=settings)
+            wiz.operator = SimOperator(sim)
+            summary = wiz.run()
+        res = summary["_results"]["drip"]
+        err = sim.truth_mapping_error_mm("drip", res.fit.pixel_to_base)
+        assert sim.truth()["drip_dropped"] == 1          # the mark part left at the output
+    assert summary["ok"] and summary["written"]
+    c = summary["cameras"]["drip"]
+    assert 16 <= c["light_level"] <= 255
+    assert c["rms_mm"] < 0.3 and abs(c["mm_per_px"] - 0.2) < 0.005
+    assert err < 0.5                                     # the pick tolerance is 2 mm
+    cal = load_calibration(tmp_path / "var" / "calibration.json", expect_cameras=["drip"])
+    x, y = cal.drip_pixel_to_base(1296.0, 972.0)
+    assert abs(x - 650.0) < 5 and abs(y - 700.0) < 5     # the field's centre, roughly
+    assert (tmp_path / "var" / "models" / "drip.npz").exists()
