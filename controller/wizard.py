@@ -21,14 +21,14 @@ import logging
 import math
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from calib.geometry import Pose, rotate_about_base_z
 from controller.config import resolve_path
-from controller.errors import CalibrationError, CellError, VisionError
+from controller.errors import CalibrationError, CellError
 
 log = logging.getLogger(__name__)
 

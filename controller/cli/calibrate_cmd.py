@@ -15,11 +15,8 @@ previous calibration kept).
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import math
-import sys
 
 from controller.cli.common import add_config_option, add_device_overrides, config_from_args, \
     print_json
@@ -103,7 +100,7 @@ def run(args) -> int:
 def sim_truth(sim, wiz, cam: str, res) -> dict:
     """Truth figures of one camera's fit, read from the simulated world (reports only)."""
     import numpy as np
-    from calib.geometry import Pose
+
     from mocks.world import tcp_pose2d
     out = {"truth_error_mm": sim.truth_mapping_error_mm(cam, res.fit.pixel_to_base)}
     if cam in wiz.drip_cameras:
