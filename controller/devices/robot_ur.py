@@ -39,6 +39,8 @@ import socket
 import threading
 import time
 
+import numpy as np
+
 from calib.geometry import Pose
 from controller.devices.base import RobotState, RobotStatus
 from controller.devices.registry import DeviceUrl, register
@@ -50,6 +52,9 @@ log = logging.getLogger(__name__)
 ROBOT_MODE_POWER_OFF, ROBOT_MODE_IDLE, ROBOT_MODE_RUNNING = 3, 5, 7
 SAFETY_BIT_PROTECTIVE, SAFETY_BIT_EMERGENCY = 2, 7
 SAFETY_MODE_ESTOPS = (6, 7)          # system / robot emergency stop
+MOVE_START_GRACE_S = 1.0            # the progress register may lag a new command this long
+AT_TARGET_MM = 0.5                   # reported TCP this close to the target: the move is done
+AT_TARGET_RAD = 0.002
 N_DIGITAL_OUT = 18                   # 0-7 standard, 8-15 configurable, 16-17 tool
 MAX_TOOL_SPEED_MM_S, MAX_TOOL_ACCEL_MM_S2 = 3000.0, 150000.0
 STOP_DECEL_M_S2, STOP_DECEL_RAD_S2 = 2.0, 4.0
@@ -105,6 +110,12 @@ class UrRobot:
         self._lock = threading.RLock()
         self._last_move_kind = "l"
         self._expected_s = 0.0
+        # the move in flight: its target, when it was sent, whether stop() was asked for;
+        # wait_motion uses them so a progress register that lags the command is never
+        # taken for "the move is over"
+        self._move_target = None
+        self._move_sent_t = 0.0
+        self._stop_requested = False
 
     @property
     def url(self) -> str:
@@ -312,6 +323,8 @@ class UrRobot:
                                  device=self.url, request=request)
             self._last_move_kind = kind
             self._expected_s = expected_s
+            self._move_sent_t = time.monotonic()
+            self._stop_requested = False
 
     def move_l(self, target: Pose, speed_mm_s: float = 100.0, accel_mm_s2: float = 500.0,
                asynchronous: bool = False) -> None:
@@ -323,6 +336,7 @@ class UrRobot:
         dist = float(((target.position_mm - start.position_mm) ** 2).sum() ** 0.5)
         expected = profile_time_s(dist, speed_mm_s, accel_mm_s2)
         request = f"move_l {_fmt_pose(target)} v={speed_mm_s:g} mm/s"
+        self._move_target = ("l", target)
         self._send_move("l", request, lambda c: c.moveL(target.to_ur(), speed_mm_s / 1000.0,
                                                         accel_mm_s2 / 1000.0, True), expected)
         if not asynchronous:
@@ -340,6 +354,7 @@ class UrRobot:
         expected = profile_time_s(max(abs(a - b) for a, b in zip(q, cur)), speed_rad_s,
                                   accel_rad_s2)
         request = f"move_j {[round(v, 4) for v in q]}"
+        self._move_target = ("j", q)
         self._send_move("j", request, lambda c: c.moveJ(q, speed_rad_s, accel_rad_s2, True),
                         expected)
         if not asynchronous:
@@ -368,14 +383,30 @@ class UrRobot:
                 if self._ctl is not None and r.getRuntimeState() != 2:
                     raise RobotError("the control script stopped during the move",
                                      device=self.url, request="wait_motion")
-                return
+                if self._stop_requested or self._at_move_target(r):
+                    return
+                if time.monotonic() - self._move_sent_t > MOVE_START_GRACE_S:
+                    raise RobotError("the move ended short of its target without a stop",
+                                     device=self.url, request="wait_motion")
             if time.monotonic() > deadline:
                 raise DeviceTimeout(f"move not finished within {timeout_s:.1f} s",
                                     device=self.url, request="wait_motion")
             time.sleep(0.004)
 
+    def _at_move_target(self, r) -> bool:
+        """True when the reported pose/joints sit on the last move's target."""
+        if self._move_target is None:
+            return True
+        kind, target = self._move_target
+        if kind == "l":
+            pose = Pose.from_ur(r.getActualTCPPose())
+            return float(np.linalg.norm(pose.position_mm - target.position_mm)) < AT_TARGET_MM
+        q = r.getActualQ()
+        return max(abs(a - b) for a, b in zip(q, target)) < AT_TARGET_RAD
+
     def stop(self) -> None:
         """Decelerate and stop any motion now (safe to call from another thread)."""
+        self._stop_requested = True
         with self._lock:
             ctl = self._ctl
             if ctl is None:
