@@ -50,7 +50,7 @@ def test_full_circle_search_finds_a_rotated_plate(taught):
     assert abs(((m.angle_deg - 137.0) + 180) % 360 - 180) < 0.2
 
 
-def test_inverted_contrast_needs_ignore_global_polarity(taught):
+def test_inverted_plate_contrast_found_unless_polarity_is_used(taught):
     sc, model = taught
     dark = dataclasses.replace(sc, seed=13, plate_gray=128.0)
     img = render_dp_scene(dark)

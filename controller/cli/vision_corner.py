@@ -36,7 +36,9 @@ def register(sub) -> None:
                    help="region of the corner's edges (x1, y1 exclusive)")
     p.add_argument("--surface-roi", metavar="X0,Y0,X1,Y1",
                    help="the plate's texture-less interior near the corner (default: derived)")
-    p.add_argument("--polarity", choices=POLARITIES, default="ignore_global_polarity")
+    p.add_argument("--polarity", choices=POLARITIES, default="ignore_local_polarity",
+                   help="default ignore_local_polarity: the plate may be brighter than one film and "
+                        "darker than another along its edges")
     p.add_argument("--lambda", dest="lambda_", type=float, default=0.5,
                    help="shape weight in U = lambda F + (1 - lambda) S (default 0.5)")
     p.add_argument("-o", "--output", required=True, metavar="MODEL")

@@ -61,7 +61,7 @@ class CornerModel:
     surface_std: float
     surface_gz: float
     surface_m: int
-    polarity: str = "ignore_global_polarity"
+    polarity: str = "ignore_local_polarity"
     lambda_: float = 0.5
     tau_score: float = 0.8
     tau_grad: float = 0.98
@@ -204,7 +204,7 @@ def _default_surface_roi(pts_rel: np.ndarray, dirs: np.ndarray, corner, shape):
     return roi
 
 
-def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str = "ignore_global_polarity",
+def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str = "ignore_local_polarity",
                  lambda_: float = 0.5, tau_score: float = 0.8, tau_grad: float = 0.98,
                  min_contrast: float | None = None, canny_low: float | None = None,
                  canny_high: float | None = None, smooth_sigma: float = 1.5,
@@ -223,7 +223,9 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
         The plate interior near the corner (texture-less surface template).
         Default: a square inside the cone of the two dominant edge arms.
     polarity : {'use_polarity', 'ignore_global_polarity', 'ignore_local_polarity'}
-        Default ignores global polarity (a plate brighter or darker than the films).
+        Default ignores local polarity: along its edges a plate may be brighter than
+        one film and darker than another (measured better than the global option on
+        the benchmark scenes).
     lambda_ : float
         Weight of the shape score in U = lambda F + (1 - lambda) S.
     tau_score, tau_grad : float
