@@ -18,6 +18,8 @@ from __future__ import annotations
 import logging
 import math
 
+import numpy as np
+
 from controller.cli.common import add_config_option, add_device_overrides, config_from_args, \
     print_json
 
@@ -99,10 +101,13 @@ def run(args) -> int:
 
 def sim_truth(sim, wiz, cam: str, res) -> dict:
     """Truth figures of one camera's fit, read from the simulated world (reports only)."""
-    import numpy as np
-
     from mocks.world import tcp_pose2d
     out = {"truth_error_mm": sim.truth_mapping_error_mm(cam, res.fit.pixel_to_base)}
+    # the same error where the mark was seen (the calibrated region of the field)
+    true_cam = sim.truth_camera(cam)
+    px = np.array([v.pixel for v in res.views], float)
+    out["truth_error_views_mm"] = float(np.max(np.linalg.norm(
+        res.fit.pixel_to_base(px) - true_cam.pixel_to_base(px), axis=1)))
     if cam in wiz.drip_cameras:
         return out
     t = sim.truth()
