@@ -42,7 +42,12 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
         wiz = Wizard(sim.cfg, Prompter(auto=True, stream=open("/dev/null", "w")))
         wiz.operator = SimOperator(sim)
         truth: dict = {}
-        wiz.on_camera_done = lambda cam, res: truth.__setitem__(cam, sim_truth(sim, wiz, cam, res))
+        done_at: dict = {}
+
+        def on_done(cam, res):
+            done_at[cam] = time.monotonic() - t0
+            truth[cam] = sim_truth(sim, wiz, cam, res)
+        wiz.on_camera_done = on_done
         injected = {}
         orig_run_views = wiz._run_views
 
@@ -70,7 +75,7 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
         summary = wiz.run()
         wall = time.monotonic() - t0
         results = summary.pop("_results")
-        out = {"wall_s": wall, "ok": summary["ok"], "cameras": {}}
+        out = {"wall_s": wall, "ok": summary["ok"], "cameras": {}, "done_at_s": done_at}
         for cam, r in results.items():
             c = summary["cameras"][cam]
             c.update(truth.get(cam, {}))
@@ -153,6 +158,7 @@ def main(argv=None) -> int:
     for k, r in enumerate(runs):
         for c, v in r["cameras"].items():
             rows.append(f"| {args.seed + k} | {c} | {_fmt(v.get('truth_error_mm'))} | "
+                        f"{_fmt(v.get('truth_error_views_mm'))} | "
                         f"{_fmt(v.get('rotation_centre_error_mm'))} | {_fmt(v.get('rms_mm'))} | "
                         f"{_fmt(v.get('max_mm'))} | {v.get('inliers')}/{v.get('views')} | "
                         f"{'yes' if v.get('mirrored') else 'no'} | {'PASS' if v.get('passed') else 'FAIL'} |")
@@ -175,14 +181,16 @@ def main(argv=None) -> int:
         "the drip camera (backlight sweep, a held drip chamber as the mark; 0.2 mm/px over "
         "518 x 389 mm). The rotation-centre error of the drip camera is not measured.",
         "",
-        "| seed | camera | truth_error_mm (<= 0.02) | rotation-centre error mm (<= 0.05) | "
-        "rms mm | max mm | inliers | mirrored | verdict |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| seed | camera | truth_error_mm, whole field (<= 0.02) | truth error where the mark "
+        "was seen, mm | rotation-centre error mm (<= 0.05) | rms mm | max mm | inliers | "
+        "mirrored (pixel->base det < 0) | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
         f"- wizard wall time (all three cameras, target < 60 s), with the machine's load "
         f"average (other jobs share its 2 cores) {_load()}: "
-        f"{', '.join(f'{w:.1f}' for w in walls)} s",
+        f"{', '.join(f'{w:.1f}' for w in walls)} s; the DP cameras done after "
+        f"{', '.join(_fmt(r['done_at_s'].get('dp2'), 1) for r in runs)} s",
         f"- bad detection injected in dp1's grid rejected and reported: "
         f"{', '.join(str(r['bad_detection_rejected']) for r in runs)} "
         f"(rejected residuals mm: {[r['bad_detection_residual_mm'] for r in runs]})",

@@ -66,6 +66,7 @@ class WizardSettings:
     polarity: str = "ignore_local_polarity"
     seed: int = 1
     grab_timeout_s: float = 5.0
+    grab_retries: int = 2
     # drip camera (its position is not in the config: the conveyor field's centre)
     drip_centre_mm: tuple = (650.0, 700.0)
     drip_hold_above_mm: float = 5.0     # the held part this far above its lying height
@@ -298,7 +299,15 @@ class Wizard:
         return self.robot.tcp_pose()
 
     def grab(self, cam: str):
-        return self.devs[cam].grab(self.s.grab_timeout_s).image
+        """One image; a timeout or a corrupt frame is retried ``grab_retries`` times."""
+        from controller.errors import CameraTimeout, FrameError
+        for attempt in range(self.s.grab_retries + 1):
+            try:
+                return self.devs[cam].grab(self.s.grab_timeout_s).image
+            except (CameraTimeout, FrameError) as exc:
+                if attempt == self.s.grab_retries:
+                    raise
+                log.warning("%s: %s; grabbing again", cam, exc)
 
     def pick_plate(self) -> None:
         if self.robot.get_digital_out(self.vacuum):
