@@ -141,7 +141,7 @@ def test_estop_is_fault_2_and_after_release_the_next_cycle_runs(commissioned):
     recs = []
     with CellRun(load_config(commissioned), recipe="drip", cycles=3, seed=SEED,
                  inject=plan) as run:
-        deadline = time.monotonic() + 30.0
+        deadline = time.monotonic() + 20.0
         while len(recs) < 3 and time.monotonic() < deadline:
             r = run.next_record(0.5)
             if r is not None:

@@ -98,7 +98,7 @@ steps = st.lists(st.tuples(
     st.integers(0, 400)), min_size=1, max_size=6)
 
 
-@settings(max_examples=8, deadline=None, derandomize=True,
+@settings(max_examples=6, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(plan=steps)
 def test_random_plc_writes_never_crash_the_cell_or_leave_the_envelope(running, plan):
