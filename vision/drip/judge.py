@@ -132,8 +132,8 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
     n = len(matches)
     polys = [footprint_polys(model, m) for m in matches]
     pairs = overlapping_pairs(model, matches)
-    real = {(i, j) for i, j, _ in overlapping_pairs(model, matches, grow_px=0,
-                                                    min_px=min_cover_px)}
+    real = {(i, j): n_px for i, j, n_px in overlapping_pairs(model, matches, grow_px=0,
+                                                             min_px=min_cover_px)}
     neighbours = {i: set() for i in range(n)}
     for i, j, _ in pairs:
         neighbours[i].add(j)
@@ -167,22 +167,43 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
     details = [dict(pairs=[], self_blur=False) for _ in range(n)]
 
     def ratio(i, j):
+        """(median edge-strength ratio, share diffused below self_ratio) of i's
+        points under j, or None when too few points lie there."""
         sel = under[(i, j)] & np.isfinite(base[i]) & (base[i] > 0)
         if sel.sum() < min_points:
             return None
-        return float(np.median(matches[i].extra["crisp"][sel] / base[i][sel]))
+        r = matches[i].extra["crisp"][sel] / base[i][sel]
+        return float(np.median(r)), float(np.mean(r < self_ratio))
 
     for i, j, npx in pairs:
-        ri, rj = ratio(i, j), ratio(j, i)
-        if ri is not None and rj is not None:
-            i_low = ri < rj
-            conf = abs(ri - rj) / max(ri + rj, 1e-6)
-        elif ri is not None:
-            i_low = ri < lower_ratio
-            conf = abs(ri - lower_ratio) / lower_ratio
-        elif rj is not None:
-            i_low = not (rj < lower_ratio)
-            conf = abs(rj - lower_ratio) / lower_ratio
+        ei, ej = ratio(i, j), ratio(j, i)
+        ri, rj = (ei[0] if ei else None), (ej[0] if ej else None)
+        if ei is not None and ej is not None:
+            (ri, fi), (rj, fj) = ei, ej
+            if max(fi, fj) >= 0.25 and abs(fi - fj) >= 0.15:
+                # one part shows diffused edges where the other lies: it is under
+                # (robust when a bent tube's outline is only roughly known)
+                i_low = fi > fj
+                conf = abs(fi - fj)
+            elif min(ri, rj) >= lower_ratio and real.get((i, j), 0) >= 4 * min_cover_px:
+                # neither shows diffusion: inconclusive; neither is offered for picking
+                lower[i] = lower[j] = True
+                score[i] = min(score[i], 0.5)
+                score[j] = min(score[j], 0.5)
+                details[i]["pairs"].append((j, "inconclusive", ri, rj))
+                details[j]["pairs"].append((i, "inconclusive", rj, ri))
+                continue
+            else:
+                i_low = ri < rj
+                conf = abs(ri - rj) / max(ri + rj, 1e-6)
+        elif ei is not None:
+            ri, fi = ei
+            i_low = ri < lower_ratio or fi >= 0.25
+            conf = max(abs(ri - lower_ratio) / lower_ratio, fi if i_low else 0.0)
+        elif ej is not None:
+            rj, fj = ej
+            i_low = not (rj < lower_ratio or fj >= 0.25)
+            conf = max(abs(rj - lower_ratio) / lower_ratio, 0.0 if i_low else fj)
         else:
             details[i]["pairs"].append((j, None))
             details[j]["pairs"].append((i, None))

@@ -283,7 +283,7 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     cl, sl_ = M.rot(lp[2])
     img_pts[isl] = lp[:2] + (pl @ np.array([[cl, -sl_], [sl_, cl]]).T)
     img_pts[iss] = sp[:2] + (ps @ np.array([[cb, -sb], [sb, cb]]).T)
-    crisp = _edge_strength(mag, img_pts, img_dir, off)
+    crisp = _edge_strength(ux, uy, mag, img_pts, img_dir, off)
     Tl = lambda q: lp[:2] + (q @ R.T) @ np.array([[cl, -sl_], [sl_, cl]]).T  # noqa: E731
     Ts = lambda q: sp[:2] + ((q - model.hinge) @ R.T) @ np.array([[cb, -sb], [sb, cb]]).T  # noqa: E731
     Rl = np.array([[cl, -sl_], [sl_, cl]]) @ Ru
@@ -363,20 +363,28 @@ def _fit_tubes(model, ux, uy, mag, off, pose, scale, Ts, Tl, Rs, Rl, max_deg=36.
         seg_polys[s_tip] = _rot_about(_rot_about(T(tb["polys"][1 + s_tip].astype(np.float64)),
                                                  root, b1), mid1, b2)
     polys += seg_polys
-    crisp = _edge_strength(mag, out_p, out_d, off)
+    crisp = _edge_strength(ux, uy, mag, out_p, out_d, off)
     return out_p, out_d, crisp, polys, scores
 
 
-def _edge_strength(mag: np.ndarray, pts: np.ndarray, dirs: np.ndarray, off) -> np.ndarray:
-    """Max of ``mag`` within +-2 px along ``dirs`` at each point; NaN outside the patch."""
+def _edge_strength(ux, uy, mag, pts: np.ndarray, dirs: np.ndarray, off) -> np.ndarray:
+    """Edge strength of each template point: the largest gradient component along
+    the point's own edge normal (polarity kept) within +-2 px along that normal.
+
+    Using the component, not the magnitude, keeps a sharp edge of *another* part
+    crossing this one from counting as this part's edge.  NaN outside the patch.
+    """
     h, w = mag.shape
     best = np.full(len(pts), -1.0, np.float32)
+    seen = np.zeros(len(pts), bool)
     for t in (-2, -1, 0, 1, 2):
         x = np.rint(pts[:, 0] + t * dirs[:, 0] - off[0]).astype(np.int64)
         y = np.rint(pts[:, 1] + t * dirs[:, 1] - off[1]).astype(np.int64)
         ok = (x >= 0) & (x < w) & (y >= 0) & (y < h)
         v = np.full(len(pts), -1.0, np.float32)
-        v[ok] = mag[y[ok], x[ok]]
+        xo, yo = x[ok], y[ok]
+        v[ok] = np.maximum(0.0, mag[yo, xo] * (ux[yo, xo] * dirs[ok, 0] + uy[yo, xo] * dirs[ok, 1]))
+        seen |= ok
         best = np.maximum(best, v)
-    best[best < 0] = np.nan
+    best[~seen] = np.nan
     return best
