@@ -51,7 +51,7 @@ class WizardSettings:
     inside_margin_mm: float = 4.0       # the mark keeps this far outside the module edges
     probe_mm: float = 3.0               # probe moves that measure the image direction
     coarse_deg: float = 0.5             # first rotations: a rough mark offset
-    angles_deg: tuple = (-10.0, -5.0, 5.0, 10.0)   # rotations about the mark
+    angles_deg: tuple = (-30.0, -15.0, 15.0, 30.0)   # rotations about the mark
     speed_mm_s: float = 250.0
     accel_mm_s2: float = 2500.0
     settle_s: float = 0.02
