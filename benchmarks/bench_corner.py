@@ -182,6 +182,29 @@ def run_external():
     return errs, das, ms
 
 
+def run_timing(n=12, seed=5):
+    """Median/p95 ms of the hybrid find for +-10 deg and 360 deg, and peak RSS (MB)."""
+    import resource
+    rng = np.random.default_rng(seed)
+    tr = teaching_dp_scene(np.random.default_rng(99), "medium")
+    train = render_dp_scene(tr)
+    p = tr.plate
+    sh, su = corner_rois((p.x_px, p.y_px), p.angle_deg, image_shape=train.shape)
+    model = teach_corner(train, (p.x_px, p.y_px), sh, su)
+    imgs = [render_dp_scene(random_dp_scene(rng, d)) for d in ("easy", "medium", "hard") * (n // 3)]
+    out = {}
+    for name, rng_deg in (("+-10 deg", (-10, 10)), ("360 deg", (-180, 180))):
+        find_corner(model, imgs[0], angle_range_deg=rng_deg, min_score=0)  # warm-up
+        ms = []
+        for img in imgs:
+            t0 = time.perf_counter()
+            find_corner(model, img, angle_range_deg=rng_deg, min_score=0)
+            ms.append((time.perf_counter() - t0) * 1000)
+        out[name] = (float(np.median(ms)), float(np.percentile(ms, 95)))
+    rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return out, rss_mb, len(imgs)
+
+
 def _plots(results, example):
     import matplotlib
     matplotlib.use("Agg")
@@ -214,7 +237,8 @@ def _plots(results, example):
             if math.isfinite(px):
                 cv2.circle(crop, (int(px) - x0, int(py) - y0), 12, colours[name], 3)
             cv2.putText(crop, name, (10, 30 + 28 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.8, colours[name], 2)
-        cv2.imwrite(str(IMG_DIR / "corner_detections.png"), cv2.resize(crop, (450, 350)))
+        cv2.imwrite(str(IMG_DIR / "corner_detections.png"),
+                    cv2.resize(crop, (360, 280), interpolation=cv2.INTER_AREA), [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
 def _report(results, ext, cmd, n_pos, n_neg):
@@ -262,7 +286,23 @@ def main(argv=None) -> int:
     ap.add_argument("--no-linemod", action="store_true")
     ap.add_argument("--positives", type=int, default=None, help="positives per difficulty (default 200)")
     ap.add_argument("--negatives", type=int, default=None, help="negatives per difficulty (default 40)")
+    ap.add_argument("--timing-only", action="store_true",
+                    help="only the speed/memory section (run it on a quiet machine)")
     args = ap.parse_args(argv)
+    if args.timing_only:
+        t, rss, n = run_timing()
+        load = os.getloadavg()[0]
+        md = (f"## Corner matcher speed (issue 3)\n\nMachine: {machine_line()}; load average "
+              f"{load:.1f}\n\nCommand: `.venv/bin/python -m benchmarks.bench_corner --timing-only`\n\n"
+              f"Hybrid find on {n} rendered 2592x1944 scenes (find alone; one process; "
+              "the rendering, teaching and the warm-up call are not timed):\n\n"
+              "| angle range | ms median | ms p95 | target |\n|---|---|---|---|\n"
+              f"| +-10 deg | {t['+-10 deg'][0]:.0f} | {t['+-10 deg'][1]:.0f} | <= 100 |\n"
+              f"| 360 deg | {t['360 deg'][0]:.0f} | {t['360 deg'][1]:.0f} | <= 400 |\n\n"
+              f"Peak RSS of the whole process (renderer included): {rss:.0f} MB (target < 500 MB).")
+        write_section("corner-timing", md)
+        print(md)
+        return 0
     n_pos, n_neg = (20, 8) if args.quick else (200, 40)
     n_pos = args.positives or n_pos
     n_neg = args.negatives or n_neg

@@ -297,7 +297,7 @@ def _subpixel(model, roi, x, y, a_deg, polarity, sign, iters=3, n_max=400):
         p0, p1, p2 = prof[r, k1 - 1], prof[r, k1], prof[r, k1 + 1]
         den = p0 - 2 * p1 + p2
         frac = np.where(den < 0, 0.5 * (p0 - p2) / np.where(den < 0, den, -1), 0.0)
-        delta = s[k1] + 0.5 * frac
+        delta = s[k1] + (s[1] - s[0]) * frac
         n_ = nrm[ok].astype(np.float64)
         v = (q[ok]).astype(np.float64)
         J = n_[:, 1] * v[:, 0] * 1.0 - n_[:, 0] * v[:, 1]   # n . (rot90 v) = -n_x v_y + n_y v_x
