@@ -70,9 +70,9 @@ def log_rows(db: Path) -> list[dict]:
 
 
 def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: float | None,
-         warmup: int, progress=print) -> dict:
+         warmup: int, progress=print, on_figures=lambda f: None) -> dict:
     from benchmarks.sim_commission import commission_config, write_config
-    from controller.cell.inject import EXPECTED_FAULT, InjectionPlan, Injection
+    from controller.cell.inject import InjectionPlan, Injection
     from controller.cell.runner import CellRun
     from controller.config import load_config, resolve_path
 
@@ -89,6 +89,7 @@ def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: floa
         recs, marks = [], {}
         t_start = time.monotonic()
         stopped_early = False
+        stalled = ""
         with CellRun(cfg, recipe=recipe, cycles=cycles, seed=seed, inject=plan) as run:
             marks["start"] = proc_figures()
             while len(recs) < cycles:
@@ -99,8 +100,10 @@ def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: floa
                 if r is None:
                     c = run.controller
                     if time.monotonic() - (recs[-1]._t if recs else t_start) > 120.0:
-                        raise RuntimeError(f"no cycle for 120 s (cell {c.state}, fault "
-                                           f"{c.fault_code}: {c.fault_message})")
+                        stalled = (f"no cycle for 120 s after cycle {len(recs)} (cell {c.state}, "
+                                   f"fault {c.fault_code}: {c.fault_message})")
+                        progress("STALLED: " + stalled)
+                        break
                     continue
                 r._t = time.monotonic()
                 recs.append(r)
@@ -121,20 +124,35 @@ def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: floa
             cfg_run = run.cfg
             db = resolve_path(cfg_run, cfg_run["cell"]["log_db"])
             wall = time.monotonic() - t_start
-            time.sleep(0.2)
-        rows = log_rows(db)
-    # -- figures ---------------------------------------------------------------------------
+            rows = log_rows(db)
+            # figures (and the report) before the devices close: a wedged ur_rtde client
+            # can abort the process while closing
+            f = _figures(recs, fired, left_faulted, plc_records, requested, rows, marks, wall,
+                         cycles, stopped_early, stalled, names, p_total, recipe, warmup)
+            on_figures(f)
+    return f
+
+
+def _figures(recs, fired, left_faulted, plc_records, requested, rows, marks, wall, cycles,
+             stopped_early, stalled, names, p_total, recipe, warmup) -> dict:
+    from controller.cell.inject import EXPECTED_FAULT
     by_cycle = {r.cycle: r for r in recs}
-    faults = {}
+    names_in = {}
     for cyc, name in fired:
+        names_in.setdefault(cyc, []).append(name)
+    faults = {}
+    for cyc, names_here in sorted(names_in.items()):
         r = by_cycle.get(cyc)
         if r is None:
             continue
-        f = faults.setdefault(name, {"injected": 0, "expected_code": EXPECTED_FAULT[name],
-                                     "as_expected": 0, "recovered": 0, "codes": {}})
+        # two faults drawn for one cycle: either one's code is right (the first one wins)
+        want = {EXPECTED_FAULT[n] for n in names_here if EXPECTED_FAULT[n]} or {0}
+        key = "+".join(sorted(names_here))
+        f = faults.setdefault(key, {"injected": 0, "expected_code": sorted(want),
+                                    "as_expected": 0, "recovered": 0, "codes": {}})
         f["injected"] += 1
         f["codes"][r.fault_code] = f["codes"].get(r.fault_code, 0) + 1
-        if r.fault_code == EXPECTED_FAULT[name]:
+        if r.fault_code in want:
             f["as_expected"] += 1
         nxt = by_cycle.get(cyc + 1)
         if nxt is not None or (cyc == recs[-1].cycle and not left_faulted):
@@ -152,6 +170,7 @@ def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: floa
     s, w, e = marks["start"], marks.get("warm", marks["start"]), marks["end"]
     return {
         "cycles_target": cycles, "cycles_run": len(recs), "stopped_early": stopped_early,
+        "stalled": stalled,
         "wall_s": round(wall, 1), "cycle_s_median": sorted(r.cycle_s for r in recs)[len(recs) // 2]
         if recs else None,
         "results": {k: sum(r.result == k for r in recs) for k in ("ok", "ng", "fault")},
@@ -160,7 +179,7 @@ def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: floa
         "missing_in_log": missing_in_log[:10], "missing_in_reports": missing_in_reports[:10],
         "outcome_mismatch": outcome_mismatch[:10],
         "lost_records": len(missing_in_log) + len(missing_in_reports),
-        "faults_injected": len([1 for c, _ in fired if c in by_cycle]), "faults": faults,
+        "faults_injected": sum(v["injected"] for v in faults.values()), "faults": faults,
         "left_faulted": left_faulted,
         "rss_mb": {"start": round(s["rss_mb"], 1), "after_warmup": round(w["rss_mb"], 1),
                    "end": round(e["rss_mb"], 1), "growth_after_warmup": round(e["rss_mb"] - w["rss_mb"], 1)},
@@ -180,6 +199,7 @@ def markdown(cmd: str, f: dict) -> str:
           f"Command: `{cmd}`\n",
           f"{f['cycles_run']} of {f['cycles_target']} {f['recipe']} cycles ran"
           + (" (stopped by --max-minutes)" if f["stopped_early"] else "")
+          + (f" - **STALLED**: {f['stalled']}" if f["stalled"] else "")
           + f" in {f['wall_s']:.0f} s (median cycle {f['cycle_s_median']:.2f} s); results OK "
           f"{f['results']['ok']}, NG {f['results']['ng']}, fault {f['results']['fault']}.  Faults "
           f"drawn with p = {f['p_total']:.3f} per cycle over {', '.join(f['names'])}.\n",
@@ -234,13 +254,15 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.ERROR, stream=sys.stderr)
     names = tuple(n for n in args.names.split(",") if n)
     cmd = "python -m benchmarks.bench_soak " + " ".join(argv if argv is not None else sys.argv[1:])
+    def report(f):
+        print(json.dumps(f, indent=1, default=str), flush=True)
+        if not args.no_write:
+            write_section("soak", markdown(cmd, f))
+
     f = soak(args.cycles, args.p, names, args.seed, args.recipe,
              args.max_minutes * 60.0 if args.max_minutes else None, args.warmup,
-             progress=lambda s: print(s, file=sys.stderr, flush=True))
-    print(json.dumps(f, indent=1, default=str))
-    if not args.no_write:
-        write_section("soak", markdown(cmd, f))
-    ok = (f["lost_records"] == 0 and not f["left_faulted"]
+             progress=lambda s: print(s, file=sys.stderr, flush=True), on_figures=report)
+    ok = (f["lost_records"] == 0 and not f["left_faulted"] and not f["stalled"]
           and all(v["recovered"] == v["injected"] for v in f["faults"].values()))
     return 0 if ok else 1
 
