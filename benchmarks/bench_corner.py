@@ -195,12 +195,13 @@ def run_timing(n=12, seed=5):
     out = {}
     for name, rng_deg in (("+-10 deg", (-10, 10)), ("360 deg", (-180, 180))):
         find_corner(model, imgs[0], angle_range_deg=rng_deg, min_score=0)  # warm-up
-        ms = []
+        ms, cpu = [], []
         for img in imgs:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             find_corner(model, img, angle_range_deg=rng_deg, min_score=0)
             ms.append((time.perf_counter() - t0) * 1000)
-        out[name] = (float(np.median(ms)), float(np.percentile(ms, 95)))
+            cpu.append((time.process_time() - c0) * 1000)
+        out[name] = (float(np.median(ms)), float(np.percentile(ms, 95)), float(np.median(cpu)))
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return out, rss_mb, len(imgs)
 
@@ -296,9 +297,12 @@ def main(argv=None) -> int:
               f"{load:.1f}\n\nCommand: `.venv/bin/python -m benchmarks.bench_corner --timing-only`\n\n"
               f"Hybrid find on {n} rendered 2592x1944 scenes (find alone; one process; "
               "the rendering, teaching and the warm-up call are not timed):\n\n"
-              "| angle range | ms median | ms p95 | target |\n|---|---|---|---|\n"
-              f"| +-10 deg | {t['+-10 deg'][0]:.0f} | {t['+-10 deg'][1]:.0f} | <= 100 |\n"
-              f"| 360 deg | {t['360 deg'][0]:.0f} | {t['360 deg'][1]:.0f} | <= 400 |\n\n"
+              "| angle range | wall ms median | wall ms p95 | CPU ms median (all threads) | target |\n"
+              "|---|---|---|---|---|\n"
+              f"| +-10 deg | {t['+-10 deg'][0]:.0f} | {t['+-10 deg'][1]:.0f} | {t['+-10 deg'][2]:.0f} | <= 100 |\n"
+              f"| 360 deg | {t['360 deg'][0]:.0f} | {t['360 deg'][1]:.0f} | {t['360 deg'][2]:.0f} | <= 400 |\n\n"
+              "CPU time is what the find costs independent of other jobs' load (an upper bound "
+              "of its wall time on an idle core, less with OpenCV's second thread).\n\n"
               f"Peak RSS of the whole process (renderer included): {rss:.0f} MB (target < 500 MB).")
         write_section("corner-timing", md)
         print(md)

@@ -38,7 +38,8 @@ log = logging.getLogger(__name__)
 
 DEFAULT_MIN_SCORE = 0.7   # the documented default operating point (docs/CORNER_MATCHER.md)
 N_CANDIDATES = 8
-SUBPIX_RANGE = 3.0  # px searched along each template normal in the sub-pixel fit
+SUBPIX_RANGE = 3.0
+COARSE_POINTS = 80  # template points used at the coarsest level (evenly thinned)  # px searched along each template normal in the sub-pixel fit
 
 
 @dataclass(frozen=True)
@@ -134,7 +135,7 @@ def _coarse(model, img_l, lev, angles_deg, polarity, n_cand, thr):
     ux, uy = _unit(gx, gy, model.min_contrast)
     nb = 8 if polarity == "ignore_local_polarity" else 16
     period = math.pi if nb == 8 else 2 * math.pi
-    pts, dirs = model.level(lev)
+    pts, dirs = _thin(*model.level(lev), COARSE_POINTS)
     P = int(math.ceil(float(np.sqrt((pts.astype(np.float64) ** 2).sum(1)).max()))) + 2
     H, W = g.shape
     maps = np.zeros((nb, H + 2 * P, W + 2 * P), np.float32)
@@ -246,7 +247,7 @@ def _thin(pts, dirs, n_max):
 
 
 def _refine_level(model, img_l, lev, x, y, a_deg, step_deg, polarity, sigma, greedy=None,
-                  n_max=600, win=2):
+                  n_max=400, win=2):
     pts, dirs = _thin(*model.level(lev), n_max)
     # angle slack: +-2 steps turn the farthest point by ~2 px at this level
     roi = _Roi(img_l, x, y, pts, a_deg, win + 3 + int(math.ceil(math.radians(2 * step_deg)
@@ -305,7 +306,10 @@ def _subpixel(model, roi, x, y, a_deg, polarity, sign, iters=3, n_max=400):
         w = np.ones(len(delta))
         for _ in range(3):  # Huber-weighted least squares
             Aw = A * w[:, None]
-            sol, *_ = np.linalg.lstsq(Aw.T @ A, Aw.T @ delta, rcond=None)
+            try:
+                sol = np.linalg.solve(Aw.T @ A, Aw.T @ delta)
+            except np.linalg.LinAlgError:  # degenerate (e.g. one straight edge): keep the pose
+                sol = np.zeros(3)
             res = np.abs(A @ sol - delta)
             w = np.where(res < 0.5, 1.0, 0.5 / np.maximum(res, 1e-9))
         cx += float(sol[0])
