@@ -107,7 +107,7 @@ def test_cycle_log_holds_every_cycle_with_its_fault_code(injected_run):
     con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
     try:
         cols = [c[1] for c in con.execute("PRAGMA table_info(cycles)")]
-        rows = con.execute(f"SELECT * FROM cycles ORDER BY id").fetchall()
+        rows = con.execute("SELECT * FROM cycles ORDER BY id").fetchall()
     finally:
         con.close()
     recs = [dict(zip(cols, r)) for r in rows]

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import queue
 import socket
-import time
 
 import pytest
 

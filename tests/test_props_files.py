@@ -68,8 +68,6 @@ def _names_file_and_problem(exc: Exception, path: Path) -> None:
 
 
 # -- config --------------------------------------------------------------------------------------
-DEFAULT = None
-
 
 def _default_bytes() -> bytes:
     from controller.config import default_config_text
