@@ -284,16 +284,9 @@ class Wizard:
 
     # -- motion --------------------------------------------------------------------------------------
     def move(self, pose: Pose, speed: float | None = None) -> Pose:
-        """Move and wait in short steps (Ctrl-C lands between them and stops the robot)."""
-        self.robot.move_l(pose, speed or self.s.speed_mm_s, self.s.accel_mm_s2, asynchronous=True)
-        deadline = time.monotonic() + 60.0
-        time.sleep(0.01)
-        while self.robot.is_moving():
-            if time.monotonic() > deadline:
-                self.robot.stop()
-                raise CalibrationError(f"move to {_fmt(pose)} did not finish in 60 s")
-            time.sleep(0.01)
-        self.robot.wait_motion(5.0)   # raises on protective stop / lost link
+        """Move and wait; returns the reported pose.  The driver waits in short Python
+        sleeps, so Ctrl-C lands at once and :meth:`run` stops the robot."""
+        self.robot.move_l(pose, speed or self.s.speed_mm_s, self.s.accel_mm_s2)
         if self.s.settle_s:
             time.sleep(self.s.settle_s)
         return self.robot.tcp_pose()

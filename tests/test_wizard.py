@@ -46,8 +46,8 @@ def test_wizard_auto_calibrates_the_embedded_sim_cell_over_a_damaged_file(tmp_pa
     for key in ("rms_mm", "max_mm", "rotation_centre_mm", "inliers", "truth_error_mm"):
         assert key in c
     assert c["rms_mm"] < 0.02 and c["inliers"] >= 10
-    assert c["truth_error_mm"] < 0.15          # over the whole 130 x 97 mm field of view
-    assert c["rotation_centre_error_mm"] < 0.15
+    assert c["truth_error_mm"] < 0.1           # over the whole 130 x 97 mm field of view
+    assert c["rotation_centre_error_mm"] < 0.1
     assert abs(c["mm_per_px"] - 0.05) < 0.001
     cal = load_calibration(var / "calibration.json", expect_cameras=["dp1"])
     assert cal.camera("dp1").role == "dp"
