@@ -148,3 +148,15 @@ def test_estop_is_fault_2_and_after_release_the_next_cycle_runs(commissioned):
                 recs.append(r)
     assert [(r.result, r.fault_code) for r in recs[:2]] == [("ok", 0), ("fault", 2)]
     assert len(recs) == 3 and recs[2].result == "ok", [(r.cycle, r.result) for r in recs]
+
+
+@pytest.mark.parametrize("spec, what", [("bogus@cycle=1", "NAME one of"),
+                                        ("pstop@cycle=0", "integer >= 1"),
+                                        ("pstop@p=1.5", "probability"),
+                                        ("pstop", "NAME@cycle=N")])
+def test_bad_inject_spec_is_a_one_line_error_before_anything_starts(capsys, spec, what):
+    from controller.cli import main
+    rc = main(["run", "--cycles", "1", "--inject", spec])
+    err = capsys.readouterr().err
+    assert rc == 2 and what in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
