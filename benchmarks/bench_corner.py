@@ -92,8 +92,24 @@ def _scenes(rng, difficulty, n_pos, n_neg, tmpdir):
     return items
 
 
+def _ensure_linemod_venv() -> bool:
+    """Build benchmarks/out/linemod-venv (opencv-contrib-python-headless + numpy) if missing:
+    cv2.linemod is only in the contrib wheel, which cannot share our venv."""
+    if LINEMOD_PY.exists():
+        return True
+    venv = LINEMOD_PY.parents[1]
+    try:
+        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=300)
+        subprocess.run([str(LINEMOD_PY), "-m", "pip", "install", "-q", "opencv-contrib-python-headless",
+                        "numpy"], check=True, timeout=1200)
+    except (subprocess.SubprocessError, OSError) as exc:
+        print(f"LINE-2D peer unavailable: could not build {venv}: {exc}", file=sys.stderr)
+        return False
+    return LINEMOD_PY.exists()
+
+
 def _linemod(train, ref, roi, angles, paths, tmpdir):
-    if not LINEMOD_PY.exists():
+    if not _ensure_linemod_venv():
         return None
     x0, y0, x1, y1 = roi
     tpath, mpath = os.path.join(tmpdir, "lm_t.png"), os.path.join(tmpdir, "lm_m.png")
