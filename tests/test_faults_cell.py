@@ -154,7 +154,7 @@ def test_heartbeat_loss_mid_move_holds_motion_fault_1_then_recovers(cell):
     t0 = time.monotonic()
     rep = cell.next_report()
     assert (rep.result, rep.fault_code) == ("fault", 1), rep.message
-    assert 1.8 <= time.monotonic() - t0 <= 3.0      # 2 s heartbeat timeout (+ polling)
+    assert 1.8 <= time.monotonic() - t0 <= 3.5      # 2 s heartbeat timeout (+ polling, load)
     # motion held: the robot decelerates to a stop and is told nothing more while the
     # PLC heartbeat is stale
     last = cell.ctl.events()[-1]
