@@ -34,6 +34,10 @@ log = logging.getLogger(__name__)
 _STOPPED = (RobotState.PROTECTIVE_STOP, RobotState.EMERGENCY_STOP)
 
 
+class _StoppedShort(Exception):
+    """Internal: no motion reported and the TCP not at the target."""
+
+
 def pose_from_config(v) -> Pose:
     """``[x_mm, y_mm, z_mm, rx_deg, ry_deg, rz_deg]`` (rotation vector in degrees) -> Pose."""
     x, y, z, rx, ry, rz = (float(a) for a in v)
@@ -123,11 +127,22 @@ class Motion:
             self.check_correction(correction_from, target, what)
         self.token.checkpoint()
         t0 = time.monotonic()
+        resent = False
         try:
             while True:
                 self._send(target, speed_mm_s, accel_mm_s2)
-                if self._wait(target, speed_mm_s, accel_mm_s2, what):
-                    return
+                try:
+                    if self._wait(target, speed_mm_s, accel_mm_s2, what):
+                        return
+                except _StoppedShort:
+                    # the controller reported no motion and the TCP is not at the target
+                    # (a move not taken up): re-send once, then it is a robot fault
+                    if resent:
+                        raise RobotError(f"{what}: the robot stopped short of the target",
+                                         device=self.robot.name) from None
+                    log.warning("%s: robot stopped short of the target; move re-sent", what)
+                    resent = True
+                    continue
                 # held: the robot was stopped; wait for release, then re-send
                 self.token.checkpoint()
         finally:
@@ -202,8 +217,7 @@ class Motion:
                     return True
                 still_since = still_since or time.monotonic()
                 if time.monotonic() - still_since > 0.5:
-                    raise RobotError(f"{what}: the robot stopped short of the target",
-                                     device=self.robot.name)
+                    raise _StoppedShort()
             else:
                 still_since = None
             if time.monotonic() - t0 > limit_s:
