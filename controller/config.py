@@ -142,6 +142,9 @@ SCHEMA: dict[str, Any] = {
         "search_angle_deg": Field("float", 5.0, min=0.1, max=180,
                                   doc="corner search range +- about the taught angle"),
         "min_score": Field("float", 0.5, min=0, max=1, doc="corner match score accepted"),
+        "max_angle_spread_deg": Field("float", 0.4, min=0.01, max=180,
+                                      doc="the cameras' match angles (the part's rotation "
+                                          "since teaching) must agree within this"),
         "candidates": Field("int", 3, min=1, max=10,
                             doc="matches kept per camera; the combination that fits the "
                                 "product geometry best is taken"),

@@ -169,22 +169,31 @@ class DpRecipe(Recipe):
             cands[cam] = [(m, ctx.calibration.pixel_to_base(cam, m.x, m.y)) for m in matches]
         # the combination of candidates (one per camera) that fits the product's geometry
         # best; a false match (a film corner) rarely agrees with the other camera's corner
+        # each camera's match angle, turned into the base frame (a mirrored image turns
+        # the other way), is the part's rotation since teaching: equal for a rigid part
+        sense = {c: -math.copysign(1.0, float(np.linalg.det(np.asarray(
+            ctx.calibration.camera(c).matrix_base_px, float)[:2, :2]))) for c in cams}
+        max_fit, max_spread = float(dp["max_fit_error_mm"]), float(dp["max_angle_spread_deg"])
         best = None
         for combo in itertools.product(*(cands[c] for c in cams)):
             pose, err = al.pose_from_corners(local, [b for _, b in combo])
-            score = min(m.score for m, _ in combo)
-            key = (err > float(dp["max_fit_error_mm"]), -score if err <= float(
-                dp["max_fit_error_mm"]) else err)
+            turns = [sense[c] * m.angle_deg for c, (m, _) in zip(cams, combo)]
+            spread = max(turns) - min(turns)
+            ok = err <= max_fit and spread <= max_spread
+            key = (not ok, -min(m.score for m, _ in combo) if ok else err + spread)
             if best is None or key < best[0]:
-                best = (key, pose, err, combo)
-        _, pose, err, combo = best
+                best = (key, pose, err, combo, spread)
+        _, pose, err, combo, spread = best
         for cam, (m, (x_mm, y_mm)) in zip(cams, combo):
             if ctx.recorder:
                 ctx.recorder.detection(step, iteration, cam, m.x, m.y, m.angle_deg, m.score,
                                        x_mm, y_mm)
-        if err > float(dp["max_fit_error_mm"]):
+        if err > max_fit:
             raise CycleNg(code, f"{which} corners {2 * err:.2f} mm off the product geometry "
                                 f"(wrong product or a false match)")
+        if spread > max_spread:
+            raise CycleNg(code, f"{which} corners disagree on the part's rotation by "
+                                f"{spread:.2f} deg (a false match)")
         return pose, err, np.asarray([b for _, b in combo])
 
     def _speeds(self, ctx):
