@@ -286,7 +286,10 @@ class Wizard:
     def move(self, pose: Pose, speed: float | None = None) -> Pose:
         """Move and wait; returns the reported pose.  The driver waits in short Python
         sleeps, so Ctrl-C lands at once and :meth:`run` stops the robot."""
-        self.robot.move_l(pose, speed or self.s.speed_mm_s, self.s.accel_mm_s2)
+        self.robot.move_l(pose, speed or self.s.speed_mm_s, self.s.accel_mm_s2, asynchronous=True)
+        # the driver's own wait budget counts the linear distance only; a pure tool rotation
+        # (the drip step turns 60 deg in place) takes longer
+        self.robot.wait_motion(60.0)
         if self.s.settle_s:
             time.sleep(self.s.settle_s)
         return self.robot.tcp_pose()
