@@ -41,7 +41,7 @@ import time
 
 import numpy as np
 
-from calib.geometry import Pose
+from calib.geometry import Pose, matrix_to_rotvec, rotvec_to_matrix
 from controller.devices.base import RobotState, RobotStatus
 from controller.devices.registry import DeviceUrl, register
 from controller.errors import (ConfigError, DeviceTimeout, MotionLimitError, RobotConnectionError,
@@ -52,7 +52,6 @@ log = logging.getLogger(__name__)
 ROBOT_MODE_POWER_OFF, ROBOT_MODE_IDLE, ROBOT_MODE_RUNNING = 3, 5, 7
 SAFETY_BIT_PROTECTIVE, SAFETY_BIT_EMERGENCY = 2, 7
 SAFETY_MODE_ESTOPS = (6, 7)          # system / robot emergency stop
-MOVE_START_GRACE_S = 1.0            # the progress register may lag a new command this long
 AT_TARGET_MM = 0.5                   # reported TCP this close to the target: the move is done
 AT_TARGET_RAD = 0.002
 N_DIGITAL_OUT = 18                   # 0-7 standard, 8-15 configurable, 16-17 tool
@@ -114,7 +113,6 @@ class UrRobot:
         # wait_motion uses them so a progress register that lags the command is never
         # taken for "the move is over"
         self._move_target = None
-        self._move_sent_t = 0.0
         self._stop_requested = False
 
     @property
@@ -323,7 +321,6 @@ class UrRobot:
                                  device=self.url, request=request)
             self._last_move_kind = kind
             self._expected_s = expected_s
-            self._move_sent_t = time.monotonic()
             self._stop_requested = False
 
     def move_l(self, target: Pose, speed_mm_s: float = 100.0, accel_mm_s2: float = 500.0,
@@ -335,6 +332,11 @@ class UrRobot:
         start = self.tcp_pose()
         dist = float(((target.position_mm - start.position_mm) ** 2).sum() ** 0.5)
         expected = profile_time_s(dist, speed_mm_s, accel_mm_s2)
+        if dist < 0.01:
+            # a pure re-orientation: UR takes the speed and acceleration as rad/s, rad/s^2
+            turn_rad = float(np.linalg.norm(matrix_to_rotvec(
+                rotvec_to_matrix(start.rotvec_rad).T @ rotvec_to_matrix(target.rotvec_rad))))
+            expected = profile_time_s(turn_rad, speed_mm_s / 1000.0, accel_mm_s2 / 1000.0)
         request = f"move_l {_fmt_pose(target)} v={speed_mm_s:g} mm/s"
         self._move_target = ("l", target)
         self._send_move("l", request, lambda c: c.moveL(target.to_ur(), speed_mm_s / 1000.0,
@@ -385,9 +387,13 @@ class UrRobot:
                                      device=self.url, request="wait_motion")
                 if self._stop_requested or self._at_move_target(r):
                     return
-                if time.monotonic() - self._move_sent_t > MOVE_START_GRACE_S:
+                # not moving, not there, no stop: on a loaded machine the progress
+                # register can lag a new command; keep waiting until the deadline
+                if time.monotonic() > deadline:
                     raise RobotError("the move ended short of its target without a stop",
                                      device=self.url, request="wait_motion")
+                time.sleep(0.004)
+                continue
             if time.monotonic() > deadline:
                 raise DeviceTimeout(f"move not finished within {timeout_s:.1f} s",
                                     device=self.url, request="wait_motion")
