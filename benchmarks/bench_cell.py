@@ -100,7 +100,17 @@ def dp_figures(recs) -> dict:
         "motion_s": percentile([r.motion_s for r in ok], 0.5),
         "steps_s": {k: round(statistics.median(v), 3) for k, v in steps.items()},
         "ng_messages": sorted({r.message for r in recs if r.result != "ok"})[:5],
+        "codes": _codes(recs),
     }
+
+
+def _codes(recs) -> dict:
+    out: dict[str, int] = {}
+    for r in recs:
+        k = "OK" if r.result == "ok" else (f"NG {r.result_code}" if r.result == "ng"
+                                            else f"fault {r.fault_code}")
+        out[k] = out.get(k, 0) + 1
+    return dict(sorted(out.items()))
 
 
 def drip_figures(recs) -> dict:
@@ -111,7 +121,8 @@ def drip_figures(recs) -> dict:
             "ng": sum(r.result == "ng" for r in recs), "fault": sum(r.result == "fault" for r in recs),
             "vision_ms": percentile([r.vision_ms for r in picks], 0.5),
             "cycle_s": percentile([r.cycle_s for r in picks], 0.5),
-            "ng_messages": sorted({r.message for r in recs if r.result != "ok"})[:5]}
+            "ng_messages": sorted({r.message for r in recs if r.result != "ok"})[:5],
+            "codes": _codes(recs)}
 
 
 def _f(v, fmt=".3f"):
@@ -134,7 +145,9 @@ def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
           "controller + vision + robot, not the wizard)\n"]
     if dp:
         md += ["### DP assembly, simulated cell\n",
-               f"{dp['cycles']} cycles: {dp['ok']} OK, {dp['ng']} NG, {dp['fault']} fault. "
+               f"{dp['cycles']} cycles: {dp['ok']} OK, {dp['ng']} NG, {dp['fault']} fault "
+               f"({', '.join(f'{k}: {v}' for k, v in dp['codes'].items())}); the residual, "
+               "angle and iteration figures are over the OK (placed) cycles. "
                "Grip offsets +-5 mm / +-3 deg (world feed), target jitter +-2 mm / +-0.3 deg, "
                "robot repeatability 0.03 mm (emulator).\n",
                "| figure | measured | target | |", "|---|---|---|---|",
@@ -167,6 +180,23 @@ def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
               "(vacuum/settle times).  Peers: none run here (no other controller in this "
               "repository); the figures are this controller's own.")
     return "\n".join(md)
+
+
+def _keep_previous(md: str, heading: str) -> str:
+    """A run with one half off keeps that half's previous text (and says so)."""
+    from benchmarks.report import BENCH_MD
+    if not BENCH_MD.exists():
+        return md
+    text = BENCH_MD.read_text("utf-8")
+    if "<!-- BEGIN cell -->" not in text or heading not in text:
+        return md
+    sec = text.split("<!-- BEGIN cell -->", 1)[1].split("<!-- END cell -->", 1)[0]
+    old = sec[sec.index(heading):]
+    old = old[:old.index("Overhead = ")] if "Overhead = " in old else old
+    prev_cmd = sec.split("Command: `", 1)[1].split("`", 1)[0] if "Command: `" in sec else "?"
+    old = old.replace(heading, f"{heading} (kept from the previous run: `{prev_cmd}`)", 1)
+    head, _, tail = md.partition("Overhead = ")
+    return head + old + "Overhead = " + tail
 
 
 def main(argv=None) -> int:
@@ -204,7 +234,10 @@ def main(argv=None) -> int:
         print(f"wall {time.time() - t0:.0f} s", file=sys.stderr)
     print(json.dumps({"dp": dp, "drip": drip, "errors": errors}, indent=1, default=str))
     if not args.no_write:
-        write_section("cell", markdown(cmd, dp, drip, errors, args.commission))
+        md = markdown(cmd, dp, drip, errors, args.commission)
+        if not args.drip:
+            md = _keep_previous(md, "### Drip picking")
+        write_section("cell", md)
     return 0 if not errors else 1
 
 
