@@ -130,9 +130,6 @@ def test_run_output_and_log_never_show_the_plc_password(injected_run):
             assert SECRET.encode() not in f.read_bytes(), f
 
 
-@pytest.mark.xfail(strict=True, reason="controller/cell/jobs.py _clear_job never unlocks a "
-                   "released emergency stop (UR safety mode stays 7 until unlocked), so "
-                   "fault 2 from an e-stop is never cleared; see docs/RELIABILITY.md")
 def test_estop_is_fault_2_and_after_release_the_next_cycle_runs(commissioned):
     from controller.cell.inject import InjectionPlan, parse_spec
     from controller.cell.runner import CellRun

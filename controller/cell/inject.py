@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -127,16 +128,21 @@ class InjectionPlan:
     def _fire(self, name: str, report, sim, cfg: dict) -> None:
         log.info("injecting %s in cycle %d", name, report.cycle)
         if name in ("pstop", "estop", "robot-drop"):
-            ctl = sim.robot_control()
-            if name == "pstop":
-                self._later(ctl.protective_stop)
-            elif name == "estop":
-                def estop_then_release():
-                    ctl.emergency_stop()
-                    threading.Timer(2.0, ctl.release_estop).start()
-                self._later(estop_then_release)
-            else:
-                self._later(ctl.drop_link, 3.0)
+            def robot_fault():
+                # one side-channel connection per injection, closed when it is done
+                ctl = sim.robot_control()
+                try:
+                    if name == "pstop":
+                        ctl.protective_stop()
+                    elif name == "estop":
+                        ctl.emergency_stop()
+                        time.sleep(2.0)          # the operator releases the button
+                        ctl.release_estop()
+                    else:
+                        ctl.drop_link(3.0)
+                finally:
+                    ctl.close()
+            self._later(robot_fault)
         elif name in ("plc-heartbeat", "plc-drop"):
             if sim.plc is None:
                 raise ConfigError(f"{name} needs the embedded PLC emulator")

@@ -174,13 +174,20 @@ class JobsMixin:
                     self.robot.close()
                     self.robot.open()
             st = self.robot.status()
-            if st.state == RobotState.EMERGENCY_STOP:
-                raise RobotStopped("emergency stop still active: release it at the robot",
-                                   device=self.robot.name)
-            if st.state == RobotState.PROTECTIVE_STOP:
-                self.robot.unlock_protective_stop()
+            stopped = (RobotState.PROTECTIVE_STOP, RobotState.EMERGENCY_STOP)
+            if st.state in stopped:
+                # a released e-stop is recovered like a protective stop (unlock, power on,
+                # brakes); the driver refuses while the e-stop is still engaged
+                try:
+                    self.robot.unlock_protective_stop()
+                except RobotStopped:
+                    if st.state == RobotState.EMERGENCY_STOP:
+                        raise RobotStopped("emergency stop still active: release it at the "
+                                           "robot, then FAULT_RESET", device=self.robot.name
+                                           ) from None
+                    raise
                 deadline = time.monotonic() + 3.0
-                while self.robot.status().state == RobotState.PROTECTIVE_STOP:
+                while self.robot.status().state in stopped:
                     if time.monotonic() > deadline:
                         raise RobotStopped("protective stop could not be unlocked",
                                            device=self.robot.name)
