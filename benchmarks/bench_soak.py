@@ -23,10 +23,10 @@ It prints and writes (``docs/BENCHMARKS.md``, section ``soak``):
   first ``--warmup`` cycles to the end (< 50 MB), thread count and open file
   descriptors start vs end.
 
-``estop`` is left out of the default names: an emergency stop is never cleared
-by the controller today (see docs/RELIABILITY.md, known bugs); name it with
-``--names`` to see that.  ``--max-minutes`` stops early and reports how many
-cycles ran.
+Every fault name is drawn by default; ``--names`` chooses a subset (the run in
+docs/BENCHMARKS.md left out ``estop`` and ``robot-drop``: see the bugs in
+docs/RELIABILITY.md).  A cell that stops answering for 120 s is reported as
+STALLED.  ``--max-minutes`` stops early and reports how many cycles ran.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ from pathlib import Path
 
 from benchmarks.report import machine_line, write_section
 
-DEFAULT_NAMES = ("pstop", "robot-drop", "plc-heartbeat", "plc-drop", "camera-timeout",
+DEFAULT_NAMES = ("pstop", "estop", "robot-drop", "plc-heartbeat", "plc-drop", "camera-timeout",
                  "camera-corrupt", "calib-damage")
 
 
@@ -235,8 +235,7 @@ def markdown(cmd: str, f: dict) -> str:
                   f"{json.dumps(v['codes'])}")
     md.append("\nResources are this process's (the controller with its PLC emulator and light "
               "emulator threads); the UR emulator and the world server are separate processes. "
-              "Peers: none (no other controller in this repository).  The e-stop is not drawn "
-              "by default: it is never cleared today (docs/RELIABILITY.md).")
+              "Peers: none (no other controller in this repository).")
     return "\n".join(md)
 
 
