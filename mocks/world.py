@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import zlib
 from dataclasses import dataclass, field
 
 import cv2
@@ -195,13 +196,18 @@ class World:
         for name, cam in self.cams.items():
             bx, by, ba = self.target_corner_image(name)
             blm = CornerPose(bx, by, ba)
-            design = self._designs.get(name)
+            key = (self.product, name)
+            design = self._designs.get(key)
             if design is None:
-                # one BLM design per camera's corner for the product: the films of a
-                # product are laminated at fixed places, so the next module looks the same
-                design = random_dp_scene(np.random.default_rng(self.rng.integers(2**31)),
-                                         self.s.dp_difficulty, positive=False, blm=blm)
-                self._designs[name] = design
+                # one BLM design per product and corner: the films of a product are
+                # laminated at fixed places, so every module of it looks the same (and
+                # the same in any world, whatever its seed: a cell commissioned in one
+                # session runs the same product in the next)
+                design_rng = np.random.default_rng(zlib.crc32(
+                    f"{self.product}:{name}:{self.s.dp_difficulty}".encode()))
+                design = random_dp_scene(design_rng, self.s.dp_difficulty, positive=False,
+                                         blm=blm)
+                self._designs[key] = design
             self._films[name] = _moved_design(design, blm, self.rng, self.s.film_tolerance_px)
         self._refill_feed()
 

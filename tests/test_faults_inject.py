@@ -85,10 +85,6 @@ def test_injected_fault_reports_its_code_and_the_next_cycle_runs(injected_run, n
     assert after is not None and after["result"] == "ok" and after["fault_code"] == 0, after
 
 
-@pytest.mark.xfail(strict=True, reason="ur_rtde's C++ client prints 'Reconnecting...' to the "
-                   "process stdout when the robot link drops, so `cellctl run --json` stdout is "
-                   "not only JSON lines (controller/cli/run_cmd.py / robot_ur.py: keep fd 1 "
-                   "for the JSON and send native output to stderr)")
 def test_json_stdout_holds_nothing_but_one_json_line_per_cycle(injected_run):
     assert injected_run["noise"] == []
     assert len(injected_run["lines"]) == CYCLES

@@ -16,10 +16,11 @@ not cleared.
 
 from __future__ import annotations
 
+import json
+import os
 import sys
 
-from controller.cli.common import add_config_option, add_device_overrides, config_from_args, \
-    print_json
+from controller.cli.common import add_config_option, add_device_overrides, config_from_args
 
 
 def register(subparsers) -> None:
@@ -73,6 +74,22 @@ def _print_summary(summ: dict, simulated: bool, out) -> None:
                   f"{f(summ['true_pick_ok_share'], '.1%')}\n")
 
 
+def _stdout_for_json_only():
+    """With ``--json`` stdout must hold nothing but the JSON lines, yet native code
+    (ur_rtde prints "Reconnecting..." on a lost link) writes to file descriptor 1.
+    Keep a private copy of the real stdout for the JSON and point fd 1 at stderr."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        return sys.stdout          # not a real file (captured): nothing native can reach it
+    if fd != 1:
+        return sys.stdout
+    sys.stdout.flush()
+    json_fd = os.dup(1)
+    os.dup2(2, 1)
+    return os.fdopen(json_fd, "w", buffering=1, encoding="utf-8")
+
+
 def run(args) -> int:
     from controller.cell.inject import InjectionPlan, parse_spec
     from controller.cell.runner import CellRun, summary
@@ -85,10 +102,13 @@ def run(args) -> int:
                    products=(args.product,), wizard_stream=sys.stderr)
     interrupted = False
     cleared = True
+    json_out = _stdout_for_json_only() if args.json else None
     with run_:
         def on_record(rec):
             if args.json:
-                print_json(rec.contract(run_.simulated))
+                json_out.write(json.dumps(rec.contract(run_.simulated),
+                                          separators=(",", ":")) + "\n")
+                json_out.flush()
             else:
                 sys.stdout.write(_status_line(rec) + "\n")
                 sys.stdout.flush()
