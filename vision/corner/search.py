@@ -187,6 +187,7 @@ class _Roi:
         g = img_l[self.y0:y1, self.x0:x1].astype(np.float32)
         self.gx, self.gy = gradients(g, sigma)
         self.ux, self.uy = _unit(self.gx, self.gy, thr)
+        self.ux_flat, self.uy_flat = self.ux.ravel(), self.uy.ravel()
         self.h, self.w = g.shape
 
     def scores(self, pts, dirs, xs, ys, angles_deg, polarity, greedy=None):
@@ -201,27 +202,28 @@ class _Roi:
             inside = (px >= 0) & (px < self.w) & (py >= 0) & (py < self.h)
             np.clip(px, 0, self.w - 1, out=px)
             np.clip(py, 0, self.h - 1, out=py)
+            flat = py * self.w + px  # one flat gather per map is cheaper than 2-D fancy indexing
             if greedy is None:
-                c = self.ux[py, px] * d[:, 0] + self.uy[py, px] * d[:, 1]
+                c = np.take(self.ux_flat, flat) * d[:, 0] + np.take(self.uy_flat, flat) * d[:, 1]
                 c[~inside] = 0.0
                 out[k] = _combine(c, polarity, 1)
             else:
-                out[k] = self._greedy(px, py, inside, d, polarity, *greedy)
+                out[k] = self._greedy(flat, inside, d, polarity, *greedy)
         return out
 
-    def _greedy(self, px, py, inside, d, polarity, s_min, g):
-        n = px.shape[1]
+    def _greedy(self, flat, inside, d, polarity, s_min, g):
+        n = flat.shape[1]
         f = (1.0 - g * s_min) / (1.0 - s_min) if s_min < 1 else 1.0
-        alive = np.ones(px.shape[0], bool)
-        total = np.zeros(px.shape[0], np.float64)
+        alive = np.ones(flat.shape[0], bool)
+        total = np.zeros(flat.shape[0], np.float64)
         chunks = np.array_split(np.arange(n), 4)
         j = 0
         for ch in chunks:
             idx = np.flatnonzero(alive)
             if len(idx) == 0:
                 break
-            c = (self.ux[py[np.ix_(idx, ch)], px[np.ix_(idx, ch)]] * d[ch, 0]
-                 + self.uy[py[np.ix_(idx, ch)], px[np.ix_(idx, ch)]] * d[ch, 1])
+            fl = flat[np.ix_(idx, ch)]
+            c = np.take(self.ux_flat, fl) * d[ch, 0] + np.take(self.uy_flat, fl) * d[ch, 1]
             c[~inside[np.ix_(idx, ch)]] = 0.0
             if polarity == "ignore_local_polarity":
                 c = np.abs(c)
