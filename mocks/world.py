@@ -178,6 +178,9 @@ class World:
                 float(self.s.dp_k1[k % 2]))
         self._films = {}
         self._designs = {}
+        # its own stream, so the lamination jitter leaves the world's other draws
+        # (BLM poses, grip offsets, drip batches) as they are for a given seed
+        self._lamination_rng = np.random.default_rng([self.s.seed, 0x1a3])
 
     @property
     def cameras(self) -> dict[str, CameraModel]:
@@ -196,6 +199,7 @@ class World:
         for name, cam in self.cams.items():
             bx, by, ba = self.target_corner_image(name)
             blm = CornerPose(bx, by, ba)
+            self.rng.integers(2**31)   # keeps the world's stream as it was per seed
             key = (self.product, name)
             design = self._designs.get(key)
             if design is None:
@@ -208,7 +212,8 @@ class World:
                 design = random_dp_scene(design_rng, self.s.dp_difficulty, positive=False,
                                          blm=blm)
                 self._designs[key] = design
-            self._films[name] = _moved_design(design, blm, self.rng, self.s.film_tolerance_px)
+            self._films[name] = _moved_design(design, blm, self._lamination_rng,
+                                              self.s.film_tolerance_px)
         self._refill_feed()
 
     def new_batch(self) -> None:
