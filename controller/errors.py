@@ -131,6 +131,11 @@ class LightError(DeviceError):
     fault_code = 4
 
 
+class LightTimeout(LightError, DeviceTimeout):
+    """The light controller did not answer in time (fault 4, like a camera)."""
+    fault_code = 4
+
+
 # -- vision ---------------------------------------------------------------------
 class VisionError(CellError):
     fault_code = 9

@@ -3,7 +3,7 @@
 URLs: ``serial:///dev/ttyUSB0?baud=19200&timeout_s=0.5`` (a device path; baud
 default 19200, 8N1) and ``sim://light`` (starts :class:`mocks.light_emulator.LightEmulator`
 on a pseudo-terminal and talks to it over the same serial code; ``?channels=4``).
-No reply within the timeout raises :class:`~controller.errors.DeviceTimeout`; a
+No reply within the timeout raises :class:`~controller.errors.LightTimeout` (a DeviceTimeout and a LightError: fault 4); a
 reply that is not the protocol's, or an ``ERR`` reply, raises
 :class:`~controller.errors.LightError` naming the request.
 """
@@ -16,7 +16,7 @@ import threading
 import serial
 
 from controller.devices.registry import DeviceUrl, register
-from controller.errors import ConfigError, DeviceConnectionError, DeviceTimeout, LightError
+from controller.errors import ConfigError, DeviceConnectionError, LightError, LightTimeout
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +99,7 @@ class SerialLight:
                 raise DeviceConnectionError(f"serial I/O failed: {exc}", device=self.url,
                                             request=line) from None
         if not raw.endswith(b"\n"):
-            raise DeviceTimeout(f"no reply within {self.timeout_s} s", device=self.url,
+            raise LightTimeout(f"no reply within {self.timeout_s} s", device=self.url,
                                 request=line)
         try:
             reply = raw.decode("ascii").strip()
