@@ -28,7 +28,7 @@ import numpy as np
 
 from calib.geometry import Pose, rotate_about_base_z
 from controller.config import resolve_path
-from controller.errors import CalibrationError, CellError
+from controller.errors import CalibrationError, CellError, VisionError
 
 log = logging.getLogger(__name__)
 
@@ -374,24 +374,76 @@ class Wizard:
         return None if m is None else m
 
     # -- one DP camera ---------------------------------------------------------------------------------
-    def _locate_rough(self, cam: str) -> np.ndarray:
+    def _locate_rough(self, cam: str, probe_model=None) -> np.ndarray:
+        """The plate corner's pixel position, roughly: from the difference against the
+        target-only view, or (``probe_model``, taught from the first view) by matching,
+        which does not depend on how the plate's outline meets the films."""
         from controller.wizard_teach import guess_plate_corner
-        g = guess_plate_corner(self.grab(cam), self.target_img[cam])
+        img = self.grab(cam)
+        if probe_model is not None:
+            from vision.corner import find_corner
+            m = find_corner(probe_model, img, angle_range_deg=(-3.0, 3.0), min_score=0.3)
+            if m is not None:
+                return np.array([m.x, m.y])
+        g = guess_plate_corner(img, self.target_img[cam])
         return np.array([g.x, g.y])
+
+    def _probe_model(self, cam: str):
+        """A plate template of the first view, kept in memory for the probe moves."""
+        from controller.wizard_teach import guess_plate_corner
+        from vision.corner import corner_rois, teach_corner
+        img = self.grab(cam)
+        g = guess_plate_corner(img, self.target_img[cam])
+        shape, surf = corner_rois((g.x, g.y), g.angle_deg,
+                                  arm_px=min(self.s.arm_px, max(80.0, g.arm_px - 20)),
+                                  image_shape=img.shape)
+        return teach_corner(img, (g.x, g.y), shape, surf, polarity=self.s.polarity)
+
+    def _first_view(self, cam: str, insp: Pose) -> tuple[Pose, np.ndarray]:
+        """Move to the inspection pose and find the plate corner roughly; where its
+        outline cannot be read there (the grip offset puts it near the border or over
+        a film edge), step around it a few mm until it can.  Returns the pose used
+        and the corner's pixel position."""
+        step = self.s.probe_mm
+        tries = [(0.0, 0.0)] + [(dx * step, dy * step) for dx, dy in
+                                ((1, 0), (-1, 0), (0, 1), (0, -1), (2, 0), (-2, 0), (0, 2),
+                                 (0, -2), (2, 2), (-2, -2), (2, -2), (-2, 2))]
+        last = None
+        for dx, dy in tries:
+            pose = _shift(insp, dx, dy)
+            self.move(pose)
+            try:
+                return pose, self._locate_rough(cam)
+            except VisionError as exc:
+                last = exc
+                log.info("%s: plate corner not readable at %+.1f, %+.1f mm from the "
+                         "inspection pose; stepping on", cam, dx, dy)
+        raise CalibrationError(f"{cam}: the plate corner could not be found near the "
+                               f"inspection pose ({last}); is the plate held and in view?")
 
     def calibrate_camera(self, cam: str) -> CameraResult:
         from calib.planar import PlannedPose, fit_planar_mapping, grid_poses, views_from_poses
         from controller.wizard_teach import guess_target_corner
         s, res = self.s, CameraResult(cam)
-        insp = pose_from_cfg(self.prod.get("inspection_pose") or self.dp["inspection_pose"])
-        self.move(insp)
-        px0 = self._locate_rough(cam)
+        insp, px0 = self._first_view(cam, pose_from_cfg(
+            self.prod.get("inspection_pose") or self.dp["inspection_pose"]))
         J = np.zeros((2, 2))          # image px per mm of TCP motion, measured by two probes
+        probe_model = self._probe_model(cam)
         for k in range(2):
-            d = [0.0, 0.0]
-            d[k] = s.probe_mm
-            self.move(_shift(insp, *d))
-            J[:, k] = (self._locate_rough(cam) - px0) / s.probe_mm
+            # probe one way, and the other way when the corner leaves the view or its
+            # outline (near the image border) cannot be read
+            for step in (s.probe_mm, -s.probe_mm):
+                d = [0.0, 0.0]
+                d[k] = step
+                self.move(_shift(insp, *d))
+                try:
+                    J[:, k] = (self._locate_rough(cam, probe_model) - px0) / step
+                    break
+                except VisionError:
+                    if step < 0:
+                        raise
+                    log.info("%s: probe %+.1f mm along %s lost the corner; probing the "
+                             "other way", cam, step, "xy"[k])
         if abs(np.linalg.det(J)) < 1e-6:
             raise CalibrationError(f"{cam}: the plate corner does not move in the image when "
                                    "the robot moves (is it the plate that is seen?)")

@@ -271,7 +271,8 @@ class SimCell:
             raise CellError("no emulated robot in this simulated cell")
         return self.ur.control()
 
-    def calibrate(self, cameras=None, output=None, stream=None, settings=None) -> dict:
+    def calibrate(self, cameras=None, output=None, stream=None, settings=None,
+                  product=None) -> dict:
         """Run the calibration wizard in ``--auto`` on this cell (the simulated operator
         hangs the drip part and points at it); returns the wizard's summary (see
         docs/WIZARD.md) and writes the calibration file and missing models."""
@@ -279,7 +280,7 @@ class SimCell:
         if self.cfg is None:
             raise CellError("the simulated cell is not running (call start())")
         wiz = Wizard(self.cfg, Prompter(auto=True, stream=stream), cameras=cameras,
-                     output=output, settings=settings)
+                     output=output, settings=settings, product=product)
         wiz.operator = SimOperator(self)
         summary = wiz.run()
         summary.pop("_results", None)

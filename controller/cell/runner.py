@@ -149,25 +149,30 @@ class CellRun:
         self.session = CellSession(cfg, on_cycle=self._q.put, on_cycle_start=hook).start()
 
     def _ensure_calibrated(self, cfg: dict) -> None:
-        """Simulated cell only: `cellctl calibrate --auto` when no calibration exists."""
-        paths = {resolve_path(cfg, cfg["cell"]["calibration"])}
-        for pc in cfg["dp"]["products"].values():
-            if pc.get("calibration"):
-                paths.add(resolve_path(cfg, pc["calibration"]))
-        missing = [p for p in paths if not p.exists()]
-        if not missing:
+        """Simulated cell only: `cellctl calibrate --auto` (with the simulated operator)
+        for each product this run requests that has no calibration yet."""
+        default = str(cfg["dp"]["product_default"])
+        wanted = {default if int(p) == 0 else str(p) for p in self.products}
+        todo = []
+        for key in sorted(wanted):
+            pc = cfg["dp"]["products"].get(key)
+            if pc is None:
+                continue            # an unknown product is the PLC's fault 8, not ours
+            path = resolve_path(cfg, pc.get("calibration") or cfg["cell"]["calibration"])
+            if not path.exists() and all(path != p for _, p in todo):
+                todo.append((key, path))
+        if not todo:
             return
-        from controller.wizard import Prompter, Wizard
         log.warning("no calibration: running the calibration wizard (--auto) in the simulated "
                     "cell")
-        for key, pc in cfg["dp"]["products"].items():
-            path = resolve_path(cfg, pc.get("calibration") or cfg["cell"]["calibration"])
-            if path in missing:
-                summary = Wizard(cfg, Prompter(auto=True, stream=self.wizard_stream or _NullStream()), product=key).run()
-                if not summary.get("written"):
-                    raise CellError(f"the calibration wizard did not write {path}: "
-                                    f"{summary.get('cameras')}")
-                missing.remove(path)
+        for key, path in todo:
+            self.sim.set_product(key)
+            summary = self.sim.calibrate(stream=self.wizard_stream or _NullStream(),
+                                         product=key)
+            if not summary.get("written"):
+                raise CellError(f"the calibration wizard did not write {path}: "
+                                f"{summary.get('cameras')}")
+        self.sim.set_product(default)
 
     def stop(self) -> None:
         if self.session is not None:
