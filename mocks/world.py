@@ -26,7 +26,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import zlib
 from dataclasses import dataclass, field
 
 import cv2
@@ -60,7 +59,6 @@ class WorldSettings:
     dp_k1: tuple[float, float] = (2.0e-4, -1.5e-4)
     dp_mirrored: tuple[bool, bool] = (False, True)
     dp_difficulty: str = "easy"
-    film_tolerance_px: float = 4.0           # films' lamination tolerance in a module (0.2 mm)
     detection_noise_px: float = 0.0          # per-grab jitter of the rendered corners
     drip_centre_xy_mm: tuple[float, float] = (650.0, 700.0)
     drip_mm_per_px: float = 0.2
@@ -177,10 +175,6 @@ class World:
                 self.s.dp_mm_per_px, float(drot), bool(self.s.dp_mirrored[k % 2]),
                 float(self.s.dp_k1[k % 2]))
         self._films = {}
-        self._designs = {}
-        # its own stream, so the lamination jitter leaves the world's other draws
-        # (BLM poses, grip offsets, drip batches) as they are for a given seed
-        self._lamination_rng = np.random.default_rng([self.s.seed, 0x1a3])
 
     @property
     def cameras(self) -> dict[str, CameraModel]:
@@ -196,24 +190,13 @@ class World:
                              math.radians(th + self.rng.uniform(-jd, jd)))
         self.plates = [p for p in self.plates if p.where != "station"]
         self.cycle += 1
+        self._films = {}
         for name, cam in self.cams.items():
             bx, by, ba = self.target_corner_image(name)
-            blm = CornerPose(bx, by, ba)
-            self.rng.integers(2**31)   # keeps the world's stream as it was per seed
-            key = (self.product, name)
-            design = self._designs.get(key)
-            if design is None:
-                # one BLM design per product and corner: the films of a product are
-                # laminated at fixed places, so every module of it looks the same (and
-                # the same in any world, whatever its seed: a cell commissioned in one
-                # session runs the same product in the next)
-                design_rng = np.random.default_rng(zlib.crc32(
-                    f"{self.product}:{name}:{self.s.dp_difficulty}".encode()))
-                design = random_dp_scene(design_rng, self.s.dp_difficulty, positive=False,
-                                         blm=blm)
-                self._designs[key] = design
-            self._films[name] = _moved_design(design, blm, self._lamination_rng,
-                                              self.s.film_tolerance_px)
+            scene = random_dp_scene(np.random.default_rng(self.rng.integers(2**31)),
+                                    self.s.dp_difficulty, positive=False,
+                                    blm=CornerPose(bx, by, ba))
+            self._films[name] = scene
         self._refill_feed()
 
     def new_batch(self) -> None:
@@ -492,23 +475,3 @@ class World:
             "drip_parts": drip_parts, "drip_dropped": self.drip_dropped,
             "drip_light_level": self.drip_light_level,
         }
-
-
-def _moved_design(design, blm, rng, tolerance_px: float):
-    """The BLM ``design`` (a DpScene) moved rigidly so its back-plate corner sits at
-    ``blm``; each film keeps its place in the module up to a lamination tolerance of
-    ``tolerance_px`` (uniform, per axis).  Image angles: x right, y down, positive
-    turns +x toward +y."""
-    from mocks.dp_scene import CornerPose
-    a0, a1 = math.radians(design.blm.angle_deg), math.radians(blm.angle_deg)
-    c0, s0, c1, s1 = math.cos(a0), math.sin(a0), math.cos(a1), math.sin(a1)
-    films = []
-    for f in design.films:
-        dx, dy = f.pose.x_px - design.blm.x_px, f.pose.y_px - design.blm.y_px
-        u, v = c0 * dx + s0 * dy, -s0 * dx + c0 * dy       # in the module's frame
-        u += rng.uniform(-tolerance_px, tolerance_px)
-        v += rng.uniform(-tolerance_px, tolerance_px)
-        pose = CornerPose(blm.x_px + c1 * u - s1 * v, blm.y_px + s1 * u + c1 * v,
-                          blm.angle_deg + (f.pose.angle_deg - design.blm.angle_deg))
-        films.append(dataclasses.replace(f, pose=pose))
-    return dataclasses.replace(design, blm=blm, films=films)

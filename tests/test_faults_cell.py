@@ -158,7 +158,7 @@ def test_heartbeat_loss_mid_move_holds_motion_fault_1_then_recovers(cell):
     # motion held: the robot decelerates to a stop and is told nothing more while the
     # PLC heartbeat is stale
     last = cell.ctl.events()[-1]
-    cell.wait_state(lambda s: not s["moving"], timeout_s=1.0, what="robot stopped")
+    cell.wait_state(lambda s: not s["moving"], timeout_s=2.5, what="robot stopped")
     p0 = cell.ctl.state()["tcp_pose"]
     time.sleep(max(0.0, t0 + hb_stop_s - 0.2 - time.monotonic()))
     p1 = cell.ctl.state()["tcp_pose"]

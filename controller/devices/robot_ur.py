@@ -305,23 +305,9 @@ class UrRobot:
                                     device=self.url, request="reupload script")
             time.sleep(0.01)
 
-    def _check_stream_fresh(self, request: str, within_s: float = 0.3) -> None:
-        """Raise RobotConnectionError unless the RTDE stream's controller timestamp
-        advances within ``within_s``: a control call into a link that has gone silent
-        blocks inside ur_rtde (it reconnects in the call), so it must not be made."""
-        r = self._receiver()
-        t0 = r.getTimestamp()
-        deadline = time.monotonic() + within_s
-        while r.getTimestamp() == t0:
-            if time.monotonic() > deadline or not r.isConnected():
-                raise RobotConnectionError("robot link silent (RTDE stream not advancing)",
-                                           device=self.url, request=request)
-            time.sleep(0.002)
-
     def _send_move(self, kind: str, request: str, call, expected_s: float) -> None:
         with self._lock:
             ctl = self._control(request)
-            self._check_stream_fresh(request)
             try:
                 ok = call(ctl)
             except RuntimeError as exc:
