@@ -133,6 +133,10 @@ class RegisterServer:
             if self._server is not None:
                 self._call(self._close_server(), timeout=5.0)
         finally:
+            try:
+                self._call(self._abort_leftovers(), timeout=5.0)
+            except (RuntimeError, TimeoutError, OSError) as exc:   # loop already gone
+                log.debug("%s: leftover transports not aborted: %s", self.name, exc)
             self._loop.call_soon_threadsafe(self._loop.stop)
             if self._thread is not None:
                 self._thread.join(5.0)
@@ -219,6 +223,20 @@ class RegisterServer:
             await asyncio.sleep(0.02)   # accepts already under way finish here ...
             srv.close_all()             # ... and are closed with the rest
             await asyncio.sleep(0.01)   # let the closed transports release their sockets
+
+    async def _abort_leftovers(self) -> None:
+        """Abort any socket transport still open on this loop before it closes.
+
+        A connection accepted in the very moment of a stop can get its transport
+        after :meth:`_close_server` closed the others; closing the loop would then
+        leave that socket to the garbage collector.  The selector loop keeps its
+        transports in ``_transports`` (a CPython detail, read defensively).
+        """
+        transports = getattr(asyncio.get_running_loop(), "_transports", None) or {}
+        for transport in list(transports.values()):
+            if transport is not None and not transport.is_closing():
+                transport.abort()
+        await asyncio.sleep(0.01)   # the aborts' connection_lost callbacks run here
 
     async def _action(self, func_code, _start, address, count, _regs, values):
         self.client_requests += 1
