@@ -83,7 +83,11 @@ class Pyramid:
         h, w = image.shape[:2]
         self.image = image
         self.weights = weights_rgb
-        small = cv2.resize(image, (w // 4, h // 4), interpolation=cv2.INTER_AREA)
+        # 4x4 box mean in two steps: INTER_LINEAR at exactly 1/2 averages each 2x2
+        # block (and reads the frame once, fast), then INTER_AREA 1/2 again; the
+        # same as INTER_AREA at 1/4, at a third of the cost
+        half = cv2.resize(image, (w // 2, h // 2), interpolation=cv2.INTER_LINEAR)
+        small = cv2.resize(half, (w // 4, h // 4), interpolation=cv2.INTER_AREA)
         self.g2 = to_gray(small, weights_rgb)
         self.g3 = cv2.resize(self.g2, (w // 8, h // 8), interpolation=cv2.INTER_AREA)
         self.shape = (h, w)
@@ -117,8 +121,6 @@ def locate_drip(model: DripModel, image: np.ndarray):
     L3 = model.levels[3]
     mag3 = L3["mag"]
     exy, eb = M.edge_pixels(pyr.g3, None, 0.15 * mag3, 0.3 * mag3)
-    if len(exy) > 1800:  # enough votes; bound the cost on busy frames
-        exy, eb = exy[::2], eb[::2]
     mask3, _ = binarize(pyr.g3, open_px=3, close_px=3)
     # parts whose interior matches the backlight (intense ambient light) still have
     # dark walls: their closed edge outlines join the mask
@@ -136,16 +138,19 @@ def locate_drip(model: DripModel, image: np.ndarray):
         flags.append("empty")
         return [], flags, pyr
     n_max = {g.label: g.max_matches for g in grp}
-    fg = np.zeros_like(mask3)
-    for g in grp:
-        fg[labels == g.label] = 255
-    fg = cv2.dilate(fg, np.ones((5, 5), np.uint8))
-    # all edges vote (a backlit conveyor has few edges besides the parts'); the
-    # groups only bound the number of matches (Eq. 8)
-    acc, angles = M.hough_votes(exy, eb, L3["pts"], L3["dirs"], pyr.g3.shape,
-                                P["angle_step_coarse_deg"])
+    keep = np.zeros(labels.max() + 1, np.uint8)
+    keep[[g.label for g in grp]] = 255
+    fg = cv2.dilate(keep[labels], np.ones((5, 5), np.uint8))
+    # a part's origin (its grasp point) lies on the part: the accumulator holds only
+    # the cells of the connected components; every edge votes (a backlit conveyor
+    # has few edges besides the parts'); the groups also bound the matches (Eq. 8)
+    table = model.cache.get("vote_table3")
+    if table is None:
+        table = model.cache["vote_table3"] = M.vote_table(L3["pts"], L3["dirs"],
+                                                          P["angle_step_coarse_deg"])
+    acc, fg_idx = M.hough_votes(exy, eb, table, fg)
     K3 = len(L3["pts"])
-    cands = M.peaks(acc, angles, min_votes=0.15 * K3, radius=3,
+    cands = M.peaks(acc, fg_idx, fg.shape, table["angles"], min_votes=0.15 * K3, radius=3,
                     max_n=2 * sum(n_max.values()) + 8)
     L2 = model.levels[2]
     ux2, uy2, _ = M.gradients(pyr.g2, 1.0, 0.2 * L2["mag"])

@@ -173,56 +173,6 @@ def subpixel(ux, uy, pts, dirs, pose, step_xy, step_th, offset=(0.0, 0.0), pivot
     return out
 
 
-def hough_votes(edge_xy, edge_bin, pts, dirs, shape, angle_step_deg):
-    """Generalised Hough accumulator over (angle, y, x) at the level of ``edge_xy``.
-
-    Parameters
-    ----------
-    edge_xy : (I, 2) int image edge pixels; edge_bin : (I,) orientation bin 0..N_BINS-1.
-    pts, dirs : template points and unit directions at this level.
-    shape : (H, W) of the level image.  angle_step_deg : must equal 360/N_BINS.
-
-    Returns
-    -------
-    acc (T, H, W) float32 vote counts, angles_deg (T,).
-    """
-    T = int(round(360.0 / angle_step_deg))
-    h, w = shape
-    tb = (np.floor((np.degrees(np.arctan2(dirs[:, 1], dirs[:, 0])) % 360) / (360 / N_BINS))
-          .astype(np.int64) % N_BINS)
-    # each template point also answers the two neighbouring bins (quantisation tolerance)
-    tb = np.concatenate([tb, (tb + 1) % N_BINS, (tb - 1) % N_BINS])
-    pts = np.concatenate([pts, pts, pts])
-    order = np.argsort(tb, kind="stable")
-    counts = np.bincount(tb, minlength=N_BINS)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    angles = np.arange(T) * angle_step_deg
-    c, s = np.cos(np.radians(angles)), np.sin(np.radians(angles))
-    rx = c[:, None] * pts[None, :, 0] - s[:, None] * pts[None, :, 1]  # (T, K)
-    ry = s[:, None] * pts[None, :, 0] + c[:, None] * pts[None, :, 1]
-    I = len(edge_xy)
-    if I == 0:
-        return np.zeros((T, h, w), np.float32), angles
-    shift = np.rint(angles / (360 / N_BINS)).astype(np.int64)
-    nb = (edge_bin[:, None] - shift[None, :]) % N_BINS        # (I, T)
-    cnt = counts[nb].ravel()
-    tot = int(cnt.sum())
-    if tot == 0:
-        return np.zeros((T, h, w), np.float32), angles
-    rep = np.repeat(np.arange(I * T), cnt)
-    first = np.repeat(np.cumsum(cnt) - cnt, cnt)
-    within = np.arange(tot) - first
-    k = order[np.repeat(starts[nb].ravel(), cnt) + within]
-    ii = rep // T
-    ti = rep % T
-    vx = np.rint(edge_xy[ii, 0] - rx[ti, k]).astype(np.int64)
-    vy = np.rint(edge_xy[ii, 1] - ry[ti, k]).astype(np.int64)
-    ok = (vx >= 0) & (vx < w) & (vy >= 0) & (vy < h)
-    idx = (ti[ok] * h + vy[ok]) * w + vx[ok]
-    acc = np.bincount(idx, minlength=T * h * w).astype(np.float32)
-    return acc.reshape(T, h, w), angles
-
-
 def edge_pixels(gray: np.ndarray, mask: np.ndarray | None, lo: float, hi: float):
     """Canny edge pixels (x, y) and their orientation bins."""
     gs = cv2.GaussianBlur(gray, (0, 0), 1.0)
@@ -237,7 +187,97 @@ def edge_pixels(gray: np.ndarray, mask: np.ndarray | None, lo: float, hi: float)
     return np.stack([xs, ys], 1), b
 
 
-def peaks(acc: np.ndarray, angles: np.ndarray, min_votes: float, radius: int, max_n: int):
+def vote_table(pts, dirs, angle_step_deg):
+    """Generalised-Hough R-table of a template at one level, by image edge orientation.
+
+    For every image orientation bin B (N_BINS of 6 deg) the (angle index, dx, dy)
+    of the template points that an edge of orientation B can be, at every
+    searched angle (the template point's own bin rotated by that angle, +-1 bin
+    of quantisation tolerance).  An edge at (x, y) of bin B votes for the
+    template origin at (x - dx, y - dy) and that angle.
+
+    Parameters
+    ----------
+    pts, dirs : (K, 2) template points (level px) and unit gradient directions.
+    angle_step_deg : must equal 360 / N_BINS.
+
+    Returns
+    -------
+    dict(t=list of (n_B,) int64, dx=list of (n_B,) float32, dy=..., angles=(T,) deg);
+    angles x right, y down, positive turns +x toward +y.
+    """
+    T = int(round(360.0 / angle_step_deg))
+    angles = np.arange(T) * angle_step_deg
+    tb = (np.floor((np.degrees(np.arctan2(dirs[:, 1], dirs[:, 0])) % 360) / (360 / N_BINS))
+          .astype(np.int64) % N_BINS)
+    c, s = np.cos(np.radians(angles)), np.sin(np.radians(angles))
+    rx = c[:, None] * pts[None, :, 0] - s[:, None] * pts[None, :, 1]  # (T, K)
+    ry = s[:, None] * pts[None, :, 0] + c[:, None] * pts[None, :, 1]
+    shift = np.rint(angles / (360 / N_BINS)).astype(np.int64)
+    ti, ki = np.meshgrid(np.arange(T), np.arange(len(pts)), indexing="ij")
+    ti, ki = ti.ravel(), ki.ravel()
+    B0 = (tb[ki] + shift[ti]) % N_BINS
+    out = dict(t=[], dx=[], dy=[], angles=angles)
+    for B in range(N_BINS):
+        sel = (B0 == B) | ((B0 + 1) % N_BINS == B) | ((B0 - 1) % N_BINS == B)
+        out["t"].append(ti[sel].astype(np.int32))
+        # integer offsets: an edge pixel is an integer, so rounding here is rounding the vote
+        out["dx"].append(np.rint(rx[ti[sel], ki[sel]]).astype(np.int32))
+        out["dy"].append(np.rint(ry[ti[sel], ki[sel]]).astype(np.int32))
+    out["reach"] = int(np.ceil(np.abs(pts).max())) + 1
+    return out
+
+
+def hough_votes(edge_xy, edge_bin, table, fg):
+    """Generalised Hough accumulator over (angle, position), positions restricted to ``fg``.
+
+    A part's template origin (its grasp point) lies on the part, so only the
+    pixels of the foreground mask (the connected components, dilated) hold
+    accumulator cells: far fewer than the frame.
+
+    Parameters
+    ----------
+    edge_xy : (I, 2) int image edge pixels (x, y); edge_bin : (I,) orientation bin.
+    table : :func:`vote_table` of the template at this level.
+    fg : (H, W) bool or uint8 mask of the admissible origins.
+
+    Returns
+    -------
+    acc (T, F) float32 vote counts; fg_idx (F,) flat indices (y * W + x) of the cells.
+    """
+    h, w = fg.shape
+    fg_idx = np.flatnonzero(fg)
+    T = len(table["angles"])
+    F = len(fg_idx)
+    if F == 0 or len(edge_xy) == 0:
+        return np.zeros((T, F), np.float32), fg_idx
+    # cell index of every origin, on a frame padded by the template's reach so no
+    # vote needs a bounds check; -1 = no cell.  Cells are laid out (F, T).
+    R = table["reach"]
+    W = w + 2 * R
+    lut = np.full((h + 2 * R) * W, -1, np.int64)
+    ys, xs = np.divmod(fg_idx, w)
+    lut[(ys + R) * W + xs + R] = np.arange(F, dtype=np.int64) * T
+    base = (edge_xy[:, 1].astype(np.int64) + R) * W + edge_xy[:, 0] + R
+    order = np.argsort(edge_bin, kind="stable")
+    counts = np.bincount(edge_bin, minlength=N_BINS)
+    starts = np.r_[0, np.cumsum(counts)]
+    parts = []
+    for B in range(N_BINS):
+        if counts[B] == 0 or len(table["t"][B]) == 0:
+            continue
+        off = table["dy"][B].astype(np.int64) * W + table["dx"][B]
+        cell = lut[base[order[starts[B]:starts[B + 1]], None] - off[None, :]]
+        good = cell >= 0
+        parts.append((cell + table["t"][B][None, :])[good])
+    if not parts:
+        return np.zeros((T, F), np.float32), fg_idx
+    acc = np.bincount(np.concatenate(parts), minlength=T * F).astype(np.float32)
+    return np.ascontiguousarray(acc.reshape(F, T).T), fg_idx
+
+
+def peaks(acc: np.ndarray, fg_idx: np.ndarray, shape, angles: np.ndarray, min_votes: float,
+          radius: int, max_n: int):
     """Local maxima of the accumulator: list of (x, y, angle_deg, votes), best first.
 
     Positions come from the maximum over angles (smoothed in x, y); the angle of
@@ -245,17 +285,26 @@ def peaks(acc: np.ndarray, angles: np.ndarray, min_votes: float, radius: int, ma
     angles and interpolated.  For each place the best pose turned by >= 60 deg
     is added too (a part matched backwards can win the vote, never the score).
     """
-    T, h, w = acc.shape
-    mx = cv2.GaussianBlur(acc.max(0), (0, 0), 0.8)
+    T = acc.shape[0]
+    h, w = shape
+    mx = np.zeros((h, w), np.float32)
+    if acc.shape[1]:
+        mx.flat[fg_idx] = acc.max(0)
+    mx = cv2.GaussianBlur(mx, (0, 0), 0.8)
     k = 2 * radius + 1
     dil = cv2.dilate(mx, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
     ys, xs = np.nonzero((mx >= dil) & (mx >= min_votes))
     order = np.argsort(-mx[ys, xs])[:max_n]
+    lut = np.full(h * w, -1, np.int64)
+    lut[fg_idx] = np.arange(len(fg_idx))
     step = angles[1] - angles[0] if len(angles) > 1 else 360.0
     out = []
     for j in order:
         y, x = int(ys[j]), int(xs[j])
-        col = acc[:, max(0, y - 1):y + 2, max(0, x - 1):x + 2].reshape(T, -1).sum(1) / 3.0
+        nb = [lut[yy * w + xx] for yy in range(max(0, y - 1), min(h, y + 2))
+              for xx in range(max(0, x - 1), min(w, x + 2))]
+        nb = [c for c in nb if c >= 0]
+        col = acc[:, nb].sum(1) / 3.0 if nb else np.zeros(T, np.float32)
         col = col + 0.5 * np.roll(col, 1) + 0.5 * np.roll(col, -1)
         t = int(np.argmax(col))
         vm, v0, vp = col[(t - 1) % T], col[t], col[(t + 1) % T]
@@ -263,7 +312,7 @@ def peaks(acc: np.ndarray, angles: np.ndarray, min_votes: float, radius: int, ma
         dt = 0.5 * (vm - vp) / den if den < 0 else 0.0
         out.append((float(x), float(y), float(angles[t] + dt * step), float(mx[y, x])))
         far = np.abs((np.arange(T) - t + T / 2) % T - T / 2) * step >= 60
-        if far.any():
+        if far.any() and v0 > 0:
             t2 = int(np.argmax(np.where(far, col, -1)))
             if col[t2] >= 0.5 * v0:
                 out.append((float(x), float(y), float(angles[t2]), float(mx[y, x]) * col[t2] / v0))

@@ -83,6 +83,8 @@ class DripModel:
     color: bool = True
     weights_rgb: tuple = PAPER_WEIGHTS_RGB
     params: dict = field(default_factory=lambda: dict(DEFAULT_PARAMS))
+    #: derived tables (e.g. the coarse R-table), built on first use, never saved
+    cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     # -- model_io bridge: flat arrays + JSON-able meta --------------------------
     def to_arrays(self) -> tuple[dict, dict]:
