@@ -5,9 +5,9 @@
 DP: N cycles (default 50) of recipe 1 with the world's random grip offsets
 (+-5 mm, +-3 deg at the feed) and random target (BLM) poses; reports the true
 corner residual after placing (median, p95), the true angle residual, the
-alignment iterations, vision per locate (both cameras, grab + match, in
-parallel), the controller's own overhead per cycle (cycle time minus robot
-motion, vision and dwells) and the cycle-time breakdown per step.
+alignment iterations, vision per locate (both cameras matched in parallel;
+the grab, i.e. the simulated camera's render, reported apart), the controller's
+own overhead per cycle (cycle time minus robot motion, vision, grabs and dwells) and the cycle-time breakdown per step.
 Drip: N picks (default 200): share truly on top and grasped within 2 mm.
 Writes its section of docs/BENCHMARKS.md (``benchmarks.report.write_section("cell", md)``).
 """
@@ -44,12 +44,10 @@ def _cfg(data_dir: str) -> dict:
 
 
 def commission_from_truth(recipe: str, seed: int, data_dir: str) -> None:
-    """Templates + calibration from the simulated world's truth (tests/cell_sim_support.py):
+    """Templates + calibration from the simulated world's truth (mocks/sim_commission.py):
     the figures then measure the controller, vision and robot, not the wizard."""
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-    from cell_sim_support import commission_dp, commission_drip
     from mocks.sim_cell import SimCell
+    from mocks.sim_commission import commission_dp, commission_drip
     with SimCell(_cfg(data_dir), seed=seed, with_plc=False) as sim:
         if recipe == "dp":
             commission_dp(sim, sim.cfg)
@@ -79,10 +77,12 @@ def dp_figures(recs) -> dict:
     true_deg = [abs(r.extra.get("true_residual_deg", float("nan"))) for r in ok]
     its = [r.iterations for r in ok]
     vis = [v for r in recs if r.extra for v in r.extra.get("vision_ms_per_locate", [])]
+    grab = [v for r in recs if r.extra for v in r.extra.get("grab_ms_per_locate", [])]
     over, steps = [], {}
     for r in ok:
         dwell = float(r.extra.get("dwell_s", 0.0))
-        over.append((r.cycle_s - r.motion_s - r.vision_ms / 1000.0 - dwell) * 1000.0)
+        grab_s = sum(r.extra.get("grab_ms_per_locate", [])) / 1000.0
+        over.append((r.cycle_s - r.motion_s - r.vision_ms / 1000.0 - grab_s - dwell) * 1000.0)
         for k, v in r.extra.get("step_s", {}).items():
             steps.setdefault(k, []).append(v)
     return {
@@ -95,6 +95,7 @@ def dp_figures(recs) -> dict:
         "iter_median": statistics.median(its) if its else None,
         "iter_max": max(its) if its else None,
         "vision_ms": percentile(vis, 0.5), "vision_p95_ms": percentile(vis, 0.95),
+        "grab_ms": percentile(grab, 0.5), "grab_p95_ms": percentile(grab, 0.95),
         "overhead_ms": percentile(over, 0.5), "overhead_p95_ms": percentile(over, 0.95),
         "cycle_s": percentile([r.cycle_s for r in ok], 0.5),
         "motion_s": percentile([r.motion_s for r in ok], 0.5),
@@ -156,6 +157,7 @@ def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
                f"| true angle residual, median | {_f(dp['angle_median_deg'], '.5f')} deg | <= {T['angle_median_deg']} deg | {_mark(dp['angle_median_deg'], T['angle_median_deg'])} |",
                f"| iterations, median / max | {_f(dp['iter_median'], 'g')} / {_f(dp['iter_max'], 'g')} | <= 2 / <= 5 | {_mark(dp['iter_median'], 2)} / {_mark(dp['iter_max'], 5)} |",
                f"| vision per locate (2 cameras), median / p95 | {_f(dp['vision_ms'], '.0f')} / {_f(dp['vision_p95_ms'], '.0f')} ms | <= 250 ms | {_mark(dp['vision_ms'], T['vision_ms'])} |",
+               f"| grab per locate (2 cameras in parallel: the simulated cameras' render), median / p95 | {_f(dp['grab_ms'], '.0f')} / {_f(dp['grab_p95_ms'], '.0f')} ms | (camera) | |",
                f"| controller overhead per cycle, median / p95 | {_f(dp['overhead_ms'], '.1f')} / {_f(dp['overhead_p95_ms'], '.1f')} ms | <= 50 ms | {_mark(dp['overhead_ms'], T['overhead_ms'])} |",
                f"| cycle time, median (motion) | {_f(dp['cycle_s'], '.2f')} s ({_f(dp['motion_s'], '.2f')} s) | | |",
                "", "Cycle-time breakdown (median seconds per step): " +
@@ -175,8 +177,11 @@ def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
             md.append("NG/fault messages seen: " + "; ".join(drip["ng_messages"]) + "\n")
     elif "drip" in errors:
         md.append(f"Drip: not measured - {errors['drip']}\n")
-    md.append("Overhead = cycle time (CYCLE_REQ seen to DONE written) minus robot motion "
-              "(async moves incl. the 5 ms polling), vision (grab + match) and dwells "
+    md.append("Vision = matching both cameras (in parallel, first match start to last "
+              "match end) and choosing the pose; the grab (image acquisition, here the "
+              "simulated camera rendering the frame in the world process) is apart.  "
+              "Overhead = cycle time (CYCLE_REQ seen to DONE written) minus robot motion "
+              "(async moves incl. the 5 ms polling), vision, grabs and dwells "
               "(vacuum/settle times).  Peers: none run here (no other controller in this "
               "repository); the figures are this controller's own.")
     return "\n".join(md)

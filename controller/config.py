@@ -131,10 +131,10 @@ SCHEMA: dict[str, Any] = {
         "max_fit_error_mm": Field("float", 0.5, min=0.01, max=100,
                                   doc="two corners whose distance disagrees with the "
                                       "product's geometry by more: part/target not found"),
-        "speed_mm_s": Field("float", 250.0, min=1, max=3000, doc="transfer moves"),
-        "approach_speed_mm_s": Field("float", 50.0, min=1, max=3000,
+        "speed_mm_s": Field("float", 500.0, min=1, max=3000, doc="transfer moves"),
+        "approach_speed_mm_s": Field("float", 100.0, min=1, max=3000,
                                      doc="approach, descent, lift and alignment moves"),
-        "accel_mm_s2": Field("float", 1200.0, min=1, max=20000),
+        "accel_mm_s2": Field("float", 2500.0, min=1, max=20000),
         "vacuum_settle_s": Field("float", 0.2, min=0, max=10,
                                  doc="dwell after switching vacuum on/off"),
         "settle_s": Field("float", 0.0, min=0, max=10,
@@ -158,6 +158,11 @@ SCHEMA: dict[str, Any] = {
         "inspection_follows_target": Field("bool", True,
                                            doc="shift the inspection pose by the located "
                                                "target's offset from nominal"),
+        "target_outline_px": Field("float", 2.5, min=0, max=20,
+                                   doc="the target (BLM) is located on its back-plate "
+                                       "outline: only template points within this of the "
+                                       "taught corner's two arms, shape score alone; "
+                                       "0 = the target template as taught (hybrid score)"),
         "products": Table({
             "name": Field("str", doc='e.g. "65-inch"'),
             "size_mm": Field("floats", length=2, doc="plate length x width"),
@@ -209,6 +214,9 @@ SCHEMA: dict[str, Any] = {
         "approach_speed_mm_s": Field("float", 100.0, min=1, max=3000),
         "accel_mm_s2": Field("float", 2000.0, min=1, max=20000),
         "vacuum_settle_s": Field("float", 0.1, min=0, max=10),
+        "view_centre_mm": Field("floats", [650.0, 700.0], length=2,
+                                doc="base x, y of the drip camera's optical axis on the "
+                                    "conveyor (the simulated cell places its camera there)"),
     },
 }
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import zlib
 from dataclasses import dataclass, field
 
 import cv2
@@ -34,6 +35,7 @@ import numpy as np
 from calib.geometry import Pose
 from mocks.world_geometry import (IMAGE_H, IMAGE_W, CameraModel, Pose2D,  # noqa: F401
                                    _add_noise, mapping_error_mm, tcp_pose2d)
+from mocks.world_render import DpRenderCache
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +61,10 @@ class WorldSettings:
     dp_k1: tuple[float, float] = (2.0e-4, -1.5e-4)
     dp_mirrored: tuple[bool, bool] = (False, True)
     dp_difficulty: str = "easy"
+    film_tolerance_px: float = 4.0           # films' lamination tolerance in a module (0.2 mm)
+    design_seed: int | None = None           # None: one BLM design per product whatever the seed
     detection_noise_px: float = 0.0          # per-grab jitter of the rendered corners
-    drip_centre_xy_mm: tuple[float, float] = (650.0, 700.0)
+    drip_centre_xy_mm: tuple[float, float] | None = None   # None: the config's drip.view_centre_mm
     drip_mm_per_px: float = 0.2
     drip_rot_deg: float = 0.5
     drip_k1: float = 1.0e-4
@@ -152,8 +156,15 @@ class World:
         self._mount = {n: (self.rng.uniform(-1, 1, 2) * self.s.camera_mount_error[0],
                            self.rng.uniform(-1, 1) * self.s.camera_mount_error[1])
                        for n in ("dp1", "dp2")}
+        self._designs: dict = {}
+        self._module_no = 0
+        self._render_cache = DpRenderCache()
+        # their own stream, so the lamination tolerance and the modules' micro-texture leave
+        # the world's other draws (BLM poses, grip offsets, drip batches) as they are
+        self._lamination_rng = np.random.default_rng([self.s.seed, 0x1a3])
         self.set_product(self.s.product)
-        self.drip_cam = CameraModel("drip", tuple(self.s.drip_centre_xy_mm), self.s.drip_mm_per_px,
+        centre = self.s.drip_centre_xy_mm or cfg.get("drip", {}).get("view_centre_mm", (650.0, 700.0))
+        self.drip_cam = CameraModel("drip", (float(centre[0]), float(centre[1])), self.s.drip_mm_per_px,
                                     self.s.drip_rot_deg, False, self.s.drip_k1)
         self.new_cycle()
         self.new_batch()
@@ -175,6 +186,8 @@ class World:
                 self.s.dp_mm_per_px, float(drot), bool(self.s.dp_mirrored[k % 2]),
                 float(self.s.dp_k1[k % 2]))
         self._films = {}
+        if hasattr(self, "target"):
+            self._lay_modules()
 
     @property
     def cameras(self) -> dict[str, CameraModel]:
@@ -183,21 +196,44 @@ class World:
     # -- cycle / batch ------------------------------------------------------------------------------
     def new_cycle(self) -> None:
         """A new BLM arrives at the station (random pose); placed plates leave with the old one."""
-        from mocks.dp_scene import random_dp_scene, CornerPose
         x, y, th = self.s.target_nominal
         jm, jd = self.s.target_jitter
         self.target = Pose2D(x + self.rng.uniform(-jm, jm), y + self.rng.uniform(-jm, jm),
                              math.radians(th + self.rng.uniform(-jd, jd)))
         self.plates = [p for p in self.plates if p.where != "station"]
         self.cycle += 1
-        self._films = {}
-        for name, cam in self.cams.items():
-            bx, by, ba = self.target_corner_image(name)
-            scene = random_dp_scene(np.random.default_rng(self.rng.integers(2**31)),
-                                    self.s.dp_difficulty, positive=False,
-                                    blm=CornerPose(bx, by, ba))
-            self._films[name] = scene
+        for _ in self.cams:
+            self.rng.integers(2**31)   # one draw per camera, as when each module was a new design
+        self._lay_modules()
         self._refill_feed()
+
+    def design(self, cam: str):
+        """The product's BLM design as camera ``cam`` sees it (a DpScene, target-only): one
+        per product and camera, whatever the world's seed (``WorldSettings.design_seed``
+        None) -- a cell commissioned in one session runs the same product in the next."""
+        from mocks.dp_scene import CornerPose, random_dp_scene
+        key = (self.product, cam)
+        if key not in self._designs:
+            tag = f"{self.product}:{cam}:{self.s.dp_difficulty}"
+            if self.s.design_seed is not None:
+                tag += f":{int(self.s.design_seed)}"
+            bx, by, ba = self.target_corner_image(cam)
+            self._designs[key] = random_dp_scene(np.random.default_rng(zlib.crc32(tag.encode())),
+                                                 self.s.dp_difficulty, positive=False,
+                                                 blm=CornerPose(bx, by, ba))
+        return self._designs[key]
+
+    def _lay_modules(self) -> None:
+        """The module at the station as each camera sees it: the product's design moved
+        rigidly to the target's pose, each film within the lamination tolerance of its
+        place, with this module's own micro-texture (the scene seed)."""
+        from mocks.dp_scene import CornerPose
+        self._films = {}
+        self._module_no += 1          # the render cache draws this module's static layers anew
+        for name in self.cams:
+            bx, by, ba = self.target_corner_image(name)
+            self._films[name] = _moved_design(self.design(name), CornerPose(bx, by, ba),
+                                              self._lamination_rng, self.s.film_tolerance_px)
 
     def new_batch(self) -> None:
         """The conveyor brings a new random batch of drip chambers."""
@@ -426,9 +462,12 @@ class World:
             return self.drip_cam.apply_distortion(img)
         if cam not in self.cams:
             raise KeyError(f"no camera {cam!r} in the world (have {', '.join(self.cameras)})")
-        from mocks.dp_scene import render_dp_scene
-        img = self.cams[cam].apply_distortion(render_dp_scene(self.dp_scene_for(cam, seed,
-                                                                              plate_shift_px)))
+        scene = self.dp_scene_for(cam, seed, plate_shift_px)
+        if self.s.detection_noise_px > 0:     # the module itself jitters per grab: no cache
+            from mocks.dp_scene import render_dp_scene
+            img = self.cams[cam].apply_distortion(render_dp_scene(scene))
+        else:
+            img = self._render_cache.render(cam, self._module_no, scene, self.cams[cam])
         return _add_noise(img, self._films[cam].noise_sigma, seed)
 
     def drip_scene_for(self, seed: int):
@@ -475,3 +514,23 @@ class World:
             "drip_parts": drip_parts, "drip_dropped": self.drip_dropped,
             "drip_light_level": self.drip_light_level,
         }
+
+
+def _moved_design(design, blm, rng, tolerance_px: float):
+    """The BLM ``design`` (a DpScene) moved rigidly so its back-plate corner sits at
+    ``blm``; each film keeps its place in the module up to a lamination tolerance of
+    ``tolerance_px`` (uniform, per axis).  Image angles: x right, y down, positive
+    turns +x toward +y."""
+    from mocks.dp_scene import CornerPose
+    a0, a1 = math.radians(design.blm.angle_deg), math.radians(blm.angle_deg)
+    c0, s0, c1, s1 = math.cos(a0), math.sin(a0), math.cos(a1), math.sin(a1)
+    films = []
+    for f in design.films:
+        dx, dy = f.pose.x_px - design.blm.x_px, f.pose.y_px - design.blm.y_px
+        u, v = c0 * dx + s0 * dy, -s0 * dx + c0 * dy       # in the module's frame
+        u += rng.uniform(-tolerance_px, tolerance_px)
+        v += rng.uniform(-tolerance_px, tolerance_px)
+        pose = CornerPose(blm.x_px + c1 * u - s1 * v, blm.y_px + s1 * u + c1 * v,
+                          blm.angle_deg + (f.pose.angle_deg - design.blm.angle_deg))
+        films.append(dataclasses.replace(f, pose=pose))
+    return dataclasses.replace(design, blm=blm, films=films, seed=int(rng.integers(2**31 - 1)))

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from cell_sim_support import commission_dp, fast_cfg
+from mocks.sim_commission import commission_dp, fast_cfg
 from controller.cell.session import CellSession
 from controller.config import load_config
 from mocks.sim_cell import SimCell

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from cell_sim_support import commission_drip, fast_cfg
+from mocks.sim_commission import commission_drip, fast_cfg
 from controller.cell.runner import CellRun
 from controller.config import load_config
 from mocks.sim_cell import SimCell

@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from cell_sim_support import commission_dp
+from mocks.sim_commission import commission_dp
 from controller.cell.inject import InjectionPlan, parse_spec
 from controller.cli import main
 from controller.config import default_config_text, load_config

@@ -105,7 +105,12 @@ def test_rendered_corners_sit_where_the_truth_says():
     target_views = {c: w.render(c) for c in ("dp1", "dp2")}
     w.update(FEED, [False])
     w.update(FEED, [True])
-    out = rotate_about_base_z(INSP, 0.0, (0, 0), -12.0, -12.0)   # dp1's corner over the fixture
+    # hold the plate square to the module, 12 mm toward dp1's corner: its dp1 corner
+    # (5 mm inside the module's) then lies 7 mm outside the module, over the fixture,
+    # whatever grip offset and module pose the seed drew
+    goal = w.target.compose(Pose2D(-12.0, -12.0, 0.0)).compose(w.held.offset.inverse())
+    out = rotate_about_base_z(Pose(0.0, 0.0, INSP.z_mm, math.pi, 0.0, 0.0), goal.theta_rad,
+                              (0, 0), goal.x_mm, goal.y_mm)
     w.update(out, [True])
     for cam in ("dp1",):
         g = guess_target_corner(target_views[cam])
@@ -152,3 +157,66 @@ def test_new_cycle_moves_the_target_and_refills_the_feed():
     assert (w.target.x_mm, w.target.y_mm) != (t0.x_mm, t0.y_mm)
     jm = w.s.target_jitter[0]
     assert abs(w.target.x_mm - 800.0) <= jm and abs(w.target.y_mm) <= jm
+
+
+def _module_frame(scene):
+    """Film corners of a DpScene in its module's frame (px along the back plate's arms)."""
+    a = math.radians(scene.blm.angle_deg)
+    c, s_ = math.cos(a), math.sin(a)
+    out = []
+    for f in scene.films:
+        dx, dy = f.pose.x_px - scene.blm.x_px, f.pose.y_px - scene.blm.y_px
+        out.append((c * dx + s_ * dy, -s_ * dx + c * dy, f.pose.angle_deg - scene.blm.angle_deg))
+    return np.array(out)
+
+
+def test_every_module_of_a_product_is_its_design_within_the_lamination_tolerance():
+    w = _world(seed=5)
+    tol = w.s.film_tolerance_px
+    seen = {c: [] for c in w.cams}
+    for _ in range(4):
+        w.new_cycle()
+        for cam in w.cams:
+            module = w._films[cam]
+            tx, ty, ta = w.target_corner_image(cam)
+            assert (module.blm.x_px, module.blm.y_px, module.blm.angle_deg) == \
+                pytest.approx((tx, ty, ta), abs=1e-9)     # back plate corner = target corner
+            d = _module_frame(module) - _module_frame(w.design(cam))
+            assert np.abs(d[:, :2]).max() <= tol + 1e-9   # films within the tolerance
+            assert np.abs(d[:, 2]).max() < 1e-9           # and parallel to their design
+            seen[cam].append(d[:, :2])
+    for cam, ds in seen.items():                           # a tolerance, not a fixed offset
+        assert np.std(np.stack(ds), axis=0).min() > 0.1 * tol
+
+
+def _same_design(s1, s2) -> bool:
+    f1, f2 = _module_frame(s1), _module_frame(s2)
+    return f1.shape == f2.shape and np.allclose(f1, f2, atol=1e-9) \
+        and [(f.u_px, f.v_px) for f in s1.features] == [(f.u_px, f.v_px) for f in s2.features]
+
+
+def test_a_products_design_is_the_same_in_any_world_and_differs_between_products():
+    a, b = _world(seed=1), _world(seed=2)
+    assert all(_same_design(a.design(c), b.design(c)) for c in a.cams)
+    other = World(CFG, WorldSettings(seed=1, product="2"))
+    assert not any(_same_design(a.design(c), other.design(c)) for c in a.cams)
+    varied = World(CFG, WorldSettings(seed=1, design_seed=3))
+    assert not any(_same_design(a.design(c), varied.design(c)) for c in a.cams)
+
+
+def test_the_cached_dp_render_draws_the_same_pixels_as_the_scene_renderer():
+    import dataclasses
+    from mocks.dp_scene import CornerPose, random_dp_scene, render_dp_scene
+    from mocks.world_render import DpRenderCache
+    cache = DpRenderCache()
+    cam = CameraModel("c", (0.0, 0.0), 0.05, 0.0, False, 0.0, 640, 480)
+    rng = np.random.default_rng(7)
+    for module in range(2):
+        scene = dataclasses.replace(random_dp_scene(rng, "medium", positive=False, width=640,
+                                                    height=480), noise_sigma=0.0)
+        b = scene.blm
+        for k, plate in enumerate([None, CornerPose(b.x_px + 60, b.y_px + 45, b.angle_deg + 1.0),
+                                   CornerPose(b.x_px + 70, b.y_px + 40, b.angle_deg - 0.5), None]):
+            sc = dataclasses.replace(scene, plate=plate, seed=scene.seed)
+            assert np.array_equal(cache.render("c", module, sc, cam), render_dp_scene(sc)), \
+                (module, k)

@@ -133,8 +133,16 @@ class DpRecipe(Recipe):
         dp, pc = ctx.cfg["dp"], self._product(ctx)
         cams = list(pc["cameras"])
         a = float(dp["search_angle_deg"])
-        models = {c: self.models.corner(ctx.cfg, pc["cameras"][c][f"{which}_model"])
-                  for c in cams}
+        # the target is its back plate's corner: located on that outline alone (the films'
+        # edges and textures inside the taught ROI differ on every module)
+        band = float(dp["target_outline_px"]) if which == "target" else 0.0
+        if band > 0:
+            models = {c: self.models.corner_outline(ctx.cfg, pc["cameras"][c][f"{which}_model"],
+                                                    band) for c in cams}
+        else:
+            models = {c: self.models.corner(ctx.cfg, pc["cameras"][c][f"{which}_model"])
+                      for c in cams}
+        lam = 1.0 if band > 0 else None
         code = NG_PART if which == "plate" else NG_TARGET
 
         k = max(1, int(dp["candidates"]))
@@ -146,16 +154,17 @@ class DpRecipe(Recipe):
             x0, y0, x1, y1 = self._window(ctx, name, models[name], exp, radius_mm, img.shape)
             if x1 - x0 < 16 or y1 - y0 < 16:
                 return []
+            t_match = time.perf_counter()
             ms = find_corners(models[name], np.ascontiguousarray(img[y0:y1, x0:x1]),
                               angle_range_deg=(-a, a), min_score=float(dp["min_score"]),
-                              max_matches=k)
+                              max_matches=k, lambda_=lam)
+            match_t[name] = (t_match, time.perf_counter())
             return [replace(m, x=m.x + x0, y=m.y + y0) for m in ms]
 
+        match_t: dict[str, tuple[float, float]] = {}
         t0 = time.perf_counter()
         res = ctx.cameras.grab_and(cams, find, ctx.token)
-        ms = (time.perf_counter() - t0) * 1000.0
-        ctx.outcome.vision_ms += ms
-        ctx.outcome.extra.setdefault("vision_ms_per_locate", []).append(round(ms, 2))
+        t1 = time.perf_counter()
         local = [pc["cameras"][cam][f"{which}_corner_mm"] for cam in cams]
         cands = {}
         for cam in cams:
@@ -184,6 +193,18 @@ class DpRecipe(Recipe):
             if best is None or key < best[0]:
                 best = (key, pose, err, combo, spread)
         _, pose, err, combo, spread = best
+        # vision = matching both cameras (in parallel: first match start to last match end)
+        # + choosing the pose; the grab (image acquisition: the simulated camera's render)
+        # is reported apart, as a vision system reports its inspection time
+        t2 = time.perf_counter()
+        starts = [v[0] for v in match_t.values()] or [t1]
+        vis_ms = ((max([v[1] for v in match_t.values()] or [t1]) - min(starts)) + (t2 - t1)) * 1e3
+        grab_ms = (min(starts) - t0) * 1e3
+        ctx.outcome.vision_ms += vis_ms
+        ex = ctx.outcome.extra
+        ex.setdefault("vision_ms_per_locate", []).append(round(vis_ms, 2))
+        ex.setdefault("grab_ms_per_locate", []).append(round(grab_ms, 2))
+        ex.setdefault("locate_ms", []).append(round((t2 - t0) * 1e3, 2))
         for cam, (m, (x_mm, y_mm)) in zip(cams, combo):
             if ctx.recorder:
                 ctx.recorder.detection(step, iteration, cam, m.x, m.y, m.angle_deg, m.score,
