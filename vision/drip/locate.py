@@ -140,17 +140,20 @@ def locate_drip(model: DripModel, image: np.ndarray):
     n_max = {g.label: g.max_matches for g in grp}
     keep = np.zeros(labels.max() + 1, np.uint8)
     keep[[g.label for g in grp]] = 255
-    fg = cv2.dilate(keep[labels], np.ones((5, 5), np.uint8))
-    # a part's origin (its grasp point) lies on the part: the accumulator holds only
-    # the cells of the connected components; every edge votes (a backlit conveyor
-    # has few edges besides the parts'); the groups also bound the matches (Eq. 8)
+    # a part's origin (its grasp point, >= 6 px at 1/8 inside its chamber wall) lies
+    # on the part: the accumulator holds only the cells of the connected components,
+    # grown by 7 px at 1/8 so a chamber whose interior the binarisation missed (a
+    # dense pile shifts the local background estimate) still holds its centre.
+    # Every edge votes (a backlit conveyor has few edges besides the parts'); the
+    # groups also bound the matches (Eq. 8)
+    fg = cv2.dilate(keep[labels], cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (15, 15)))
     table = model.cache.get("vote_table3")
     if table is None:
         table = model.cache["vote_table3"] = M.vote_table(L3["pts"], L3["dirs"],
                                                           P["angle_step_coarse_deg"])
     acc, fg_idx = M.hough_votes(exy, eb, table, fg)
     K3 = len(L3["pts"])
-    cands = M.peaks(acc, fg_idx, fg.shape, table["angles"], min_votes=0.15 * K3, radius=3,
+    cands = M.peaks(acc, fg_idx, fg.shape, table["angles"], min_votes=0.10 * K3, radius=3,
                     max_n=2 * sum(n_max.values()) + 8)
     L2 = model.levels[2]
     ux2, uy2, _ = M.gradients(pyr.g2, 1.0, 0.2 * L2["mag"])
