@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
 import sys
 import time
@@ -29,7 +30,7 @@ TARGETS = {"truth_error_mm": 0.02, "rotation_centre_error_mm": 0.05, "wall_s": 6
 def _one_run(seed: int, noise_px: float, log) -> dict:
     from controller.cli.calibrate_cmd import sim_truth
     from controller.config import load_config
-    from controller.wizard import Prompter, Wizard
+    from controller.wizard import Prompter, Wizard, WizardSettings
     from mocks.sim_cell import SimCell, SimOperator
     import tempfile
     from pathlib import Path
@@ -39,7 +40,10 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
     cfg0["cell"]["data_dir"] = str(tmp / "var")
     with SimCell(cfg0, seed=seed, noise_mm=0.03, world={"detection_noise_px": noise_px},
                  with_plc=False) as sim:
-        wiz = Wizard(sim.cfg, Prompter(auto=True, stream=open("/dev/null", "w")))
+        quiet = open(os.devnull, "w")
+        # the simulated cell: the config's sim_* speeds (calibration.sim_speed_mm_s)
+        wiz = Wizard(sim.cfg, Prompter(auto=True, stream=quiet),
+                     settings=WizardSettings.from_config(sim.cfg, simulated=True))
         wiz.operator = SimOperator(sim)
         truth: dict = {}
         done_at: dict = {}
@@ -51,9 +55,10 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
         injected = {}
         orig_run_views = wiz._run_views
 
-        def run_views(cam, model, plan, label, res):
+        def run_views(cam, model, plan, label, res, **kw):
             if cam == "dp1" and label.startswith("grid") and "dp1" not in injected:
-                # the 4th grid view of dp1 sees its corner drawn 9 px off
+                # the 4th grid view of dp1 (after the reference view) sees its corner
+                # drawn 9 px off
                 orig_grab = wiz.grab
                 count = {"n": 0}
 
@@ -62,14 +67,14 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
                         count["n"] += 1
                         if count["n"] == 4:
                             sim.inject_camera_fault("dp1", "shift", shift_px=(9.0, 0.0))
-                            injected["dp1"] = 3   # index of that view in the fit
+                            injected["dp1"] = 4   # index of that view in the fit
                     return orig_grab(c)
                 wiz.grab = grab
                 try:
-                    return orig_run_views(cam, model, plan, label, res)
+                    return orig_run_views(cam, model, plan, label, res, **kw)
                 finally:
                     wiz.grab = orig_grab
-            return orig_run_views(cam, model, plan, label, res)
+            return orig_run_views(cam, model, plan, label, res, **kw)
         wiz._run_views = run_views
         t0 = time.monotonic()
         summary = wiz.run()
@@ -84,6 +89,7 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
         out["bad_detection_rejected"] = any(o["index"] == injected.get("dp1") for o in out1)
         out["bad_detection_residual_mm"] = [round(o["residual_mm"], 3) for o in out1]
         out["plate_pose"] = _plate_pose_errors(sim, wiz, results, seed)
+        quiet.close()
     return out
 
 

@@ -218,6 +218,24 @@ SCHEMA: dict[str, Any] = {
                                 doc="base x, y of the drip camera's optical axis on the "
                                     "conveyor (the simulated cell places its camera there)"),
     },
+    "calibration": {
+        "speed_mm_s": Field("float", 250.0, min=1, max=3000,
+                            doc="the calibration wizard's moves (grid, rotations, verify)"),
+        "accel_mm_s2": Field("float", 1200.0, min=1, max=20000),
+        "settle_s": Field("float", 0.02, min=0, max=10, doc="dwell after each move"),
+        "sim_speed_mm_s": Field("float", 0.0, min=0, max=3000,
+                                doc="used instead of speed_mm_s only when the wizard runs "
+                                    "the embedded simulated cell (0 = speed_mm_s); never "
+                                    "on a real robot"),
+        "sim_accel_mm_s2": Field("float", 0.0, min=0, max=20000,
+                                 doc="likewise for accel_mm_s2 (0 = accel_mm_s2)"),
+        "grid_n": Field("int", 4, min=2, max=10, doc="grid points per image axis"),
+        "angles_deg": Field("floats", [30.0, -30.0],
+                            doc="rotations about the mark (largest the cell allows)"),
+        "rotate_points": Field("int", 6, min=1, max=100,
+                               doc="grid points at which every angle is repeated"),
+        "verify_poses": Field("int", 3, min=0, max=50),
+    },
 }
 
 DEFAULT_CONFIG_NAME = "default_config.toml"

@@ -46,7 +46,8 @@ def register(subparsers) -> None:
     p.add_argument("--product", default=None, help="product key (default dp.product_default)")
     p.add_argument("--reteach", action="store_true", help="teach the corner templates again")
     p.add_argument("--grid", type=int, default=None, metavar="N", help="grid points per axis")
-    p.add_argument("--span", type=float, default=None, metavar="MM", help="grid width, mm")
+    p.add_argument("--span", type=float, default=None, metavar="MM",
+                   help="largest width of the teaching region outside the module corner, mm")
     p.add_argument("--seed", type=int, default=0, help="simulated cell: world seed")
     p.add_argument("--noise-px", type=float, default=None,
                    help="simulated cell: extra detection noise (px) per grab")
@@ -55,11 +56,6 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from controller.wizard import Prompter, Wizard, WizardSettings
-    settings = WizardSettings()
-    if args.grid is not None:
-        settings.grid_n = int(args.grid)
-    if args.span is not None:
-        settings.grid_span_mm = float(args.span)
     prompter = Prompter(auto=args.auto)
     sim = None
     if args.config is None:
@@ -72,6 +68,12 @@ def run(args) -> int:
         cfg = config_from_args(args)
     truth: dict = {}
     try:
+        # the config's sim_* speeds apply only to the embedded simulated cell (no --config)
+        settings = WizardSettings.from_config(cfg, simulated=sim is not None)
+        if args.grid is not None:
+            settings.grid_n = int(args.grid)
+        if args.span is not None:
+            settings.grid_span_mm = float(args.span)
         wiz = Wizard(cfg, prompter, cameras=args.calib_cameras or None, output=args.output,
                      settings=settings, product=args.product, reteach=args.reteach)
         if sim is not None:
