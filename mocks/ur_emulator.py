@@ -245,8 +245,14 @@ class UrEmulatorControl:
     def release_estop(self) -> None:
         self.request("release_estop")
 
-    def drop_link(self, seconds: float = 1.0, mode: str = "silent") -> None:
-        self.request("drop_link", seconds=seconds, mode=mode)
+    def drop_link(self, seconds: float = 1.0, mode: str = "silent", at: str = "now") -> None:
+        """Lose the link for ``seconds`` (``mode`` silent|close), ``at`` once ("now") or
+        when the control script takes its next command ("command")."""
+        self.request("drop_link", seconds=seconds, mode=mode, at=at)
+
+    def restore_link(self) -> None:
+        """End a link drop now (an armed one is disarmed)."""
+        self.request("restore_link")
 
     def set_pose(self, pose) -> None:
         """Teleport the TCP (``Pose`` or 6 numbers, mm and rad); for tests only."""

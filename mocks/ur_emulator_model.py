@@ -102,6 +102,7 @@ class UrModel:
         self.analog_out = [0.0, 0.0]
         self.executing = False
         self.job: str | None = None
+        self.commands_processed = 0      # control-script commands taken (for armed link drops)
         self.async_active = False
         self.async_wr_count = 0
         self.async_op_id = 0
@@ -315,6 +316,7 @@ class UrModel:
 
     def process_cmd(self, cmd: int) -> None:
         d, i = self.in_double, self.in_int
+        self.commands_processed += 1
         if cmd in (CMD_MOVEJ, CMD_MOVEJ_IK, CMD_MOVEL, CMD_MOVEL_FK):
             target, v, a, is_async = d[0:6], d[6], d[7], i[1] == 1
             kind = "j" if cmd in (CMD_MOVEJ, CMD_MOVEJ_IK) else "l"

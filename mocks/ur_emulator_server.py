@@ -66,6 +66,7 @@ class UrEmulatorServer:
         self.listeners: dict[int, socket.socket] = {}
         self.refuse_until = 0.0
         self.silent_until = 0.0
+        self.drop_armed = None           # (seconds, mode): drop when the next command is taken
         self.threads: list[threading.Thread] = []
 
     # -- lifecycle --------------------------------------------------------------------
@@ -111,8 +112,13 @@ class UrEmulatorServer:
         self.rtde.clear()
         self.clients.clear()
 
-    def drop_link(self, seconds: float, mode: str = "silent") -> None:
+    def drop_link(self, seconds: float, mode: str = "silent", at: str = "now") -> None:
         """Lose the robot link for ``seconds``.
+
+        ``at="now"`` drops at once; ``at="command"`` arms the drop for the moment
+        the control script takes its next command (a move or stop), *before* its
+        acknowledgement is streamed: the command acts at the robot but the
+        client never hears back (the cable pulled while a move is being sent).
 
         ``silent`` (default, a pulled cable): stop answering and streaming on
         the open connections and refuse new ones.  ``close``: close every
@@ -120,6 +126,16 @@ class UrEmulatorServer:
         clients may abort the whole process on a peer-closed socket: see
         docs/UR_EMULATOR.md).  The control port keeps working in both modes.
         """
+        if mode not in ("silent", "close"):
+            raise ValueError(f"drop_link mode must be 'close' or 'silent', got {mode!r}")
+        if at == "command":
+            with self.lock:
+                self.drop_armed = (float(seconds), mode, self.model.commands_processed)
+                self.model.event(f"link drop ({mode}) for {seconds:g} s armed for the next "
+                                 "command")
+            return
+        if at != "now":
+            raise ValueError(f"drop_link at must be 'now' or 'command', got {at!r}")
         until = time.monotonic() + float(seconds)
         with self.lock:
             self.model.event(f"link drop ({mode}) for {seconds:g} s")
@@ -138,6 +154,16 @@ class UrEmulatorServer:
             self._close_links(close_listeners=True)
         else:
             raise ValueError(f"drop_link mode must be 'close' or 'silent', got {mode!r}")
+
+    def restore_link(self) -> None:
+        """End a link drop now (the tick loop reopens the ports)."""
+        now = time.monotonic()
+        with self.lock:
+            self.drop_armed = None
+            self.model.event("link restore requested")
+        self.silent_until = min(self.silent_until, now)
+        if self.refuse_until:
+            self.refuse_until = min(self.refuse_until, now)
 
     def _silent(self) -> bool:
         return time.monotonic() < self.silent_until
@@ -169,6 +195,16 @@ class UrEmulatorServer:
             silent = self._silent()
             with self.lock:
                 self.model.advance(now)
+                armed = self.drop_armed
+                if armed is not None and self.model.commands_processed != armed[2]:
+                    self.drop_armed = None
+                else:
+                    armed = None
+            if armed is not None:
+                self.drop_link(armed[0], armed[1])
+                silent = self._silent()
+                conns = [c for c in conns if not c.closed]
+            with self.lock:
                 if not silent:
                     for c in conns:
                         c.stream(now)
@@ -188,8 +224,11 @@ class UrEmulatorServer:
         orig_handle = c.handle
 
         def handle(cmd, payload):
-            if not self._silent():
-                orig_handle(cmd, payload)
+            # a pulled cable: nothing arrives until it is back, then TCP delivers what
+            # the client sent meanwhile (late), so stop reading rather than drop it
+            while self._silent() and not self.stop_event.is_set():
+                time.sleep(0.01)
+            orig_handle(cmd, payload)
         c.handle = handle
         self.rtde.append(c)
         c.serve()
@@ -359,7 +398,11 @@ class UrEmulatorServer:
                 m.release_estop()
             return {}
         if cmd == "drop_link":
-            self.drop_link(float(req.get("seconds", 1.0)), str(req.get("mode", "silent")))
+            self.drop_link(float(req.get("seconds", 1.0)), str(req.get("mode", "silent")),
+                           str(req.get("at", "now")))
+            return {}
+        if cmd == "restore_link":
+            self.restore_link()
             return {}
         if cmd == "set_pose":
             p = [float(v) for v in req["pose"]]

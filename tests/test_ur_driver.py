@@ -206,6 +206,15 @@ def test_sim_url_starts_a_private_emulator_with_query_options():
     assert not emu.alive()
 
 
+def wait_until(cond, timeout_s: float, what: str, poll_s: float = 0.02):
+    """Poll ``cond`` until true; fail naming ``what`` after ``timeout_s`` (generous: a
+    loaded machine only makes it slower, never wrong)."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, f"not {what} within {timeout_s:g} s"
+        time.sleep(poll_s)
+
+
 @pytest.mark.parametrize("mode", ["silent", "close"])
 def test_link_drop_raises_connection_error_and_reconnect_recovers(mode):
     with UrEmulatorProcess(seed=1) as emu:
@@ -214,16 +223,17 @@ def test_link_drop_raises_connection_error_and_reconnect_recovers(mode):
         try:
             target = shifted(robot.tcp_pose(), dz=-30.0)
             with emu.control() as c:
-                c.drop_link(3.0, mode)
-            deadline = time.monotonic() + 5.0     # ur_rtde notices a silent link after 2.5 s
-            while robot.status().state is not RobotState.DISCONNECTED:
-                assert time.monotonic() < deadline
-                time.sleep(0.05)
-            with pytest.raises(RobotConnectionError):
-                robot.move_l(target)
-            with pytest.raises(RobotConnectionError):
-                robot.reconnect(timeout_s=0.3)        # still down: fails fast
-            time.sleep(max(0.0, 3.2 - (time.monotonic() - (deadline - 5.0))))
+                c.drop_link(600.0, mode)     # down until restore_link(): no race with a clock
+                # ur_rtde notices a silent link after its 2.5 s read deadline
+                wait_until(lambda: robot.status().state is RobotState.DISCONNECTED, 20.0,
+                           "reported disconnected")
+                with pytest.raises(RobotConnectionError) as exc:
+                    robot.move_l(target)
+                assert exc.value.fault_code == 3
+                with pytest.raises(RobotConnectionError):
+                    robot.reconnect(timeout_s=0.3)        # still down: fails fast
+                c.restore_link()
+                wait_until(robot.reachable, 20.0, "reachable again")
             if mode == "silent":
                 robot.reconnect()
             else:
@@ -232,3 +242,49 @@ def test_link_drop_raises_connection_error_and_reconnect_recovers(mode):
             assert np.allclose(robot.tcp_pose().position_mm, target.position_mm, atol=1e-6)
         finally:
             robot.close()
+
+
+@pytest.mark.parametrize("at", ["now", "command"])
+def test_link_drop_while_a_move_is_sent_is_fault_3_at_once_and_close_returns(at):
+    """RELIABILITY bug 3: a link lost just before a move is sent ("now": the driver sees
+    the RTDE stream stop and sends nothing) or while it is being sent ("command": the
+    robot takes the move, its acknowledgement never arrives and ur_rtde's call never
+    returns) is fault 3 within the driver's deadline, never a wedged driver: close()
+    returns while the link is still down, and the driver works again once it is back."""
+    with UrEmulatorProcess(seed=1, initial_pose=START) as emu:
+        robot = UrRobot(emu.host, call_timeout_s=1.0, disconnect_timeout_s=1.0)
+        robot.open()
+        threads_before = threading.active_count()
+        try:
+            with emu.control() as c:
+                robot.move_l(shifted(START, dz=-60.0), 200.0, 1000.0, asynchronous=True)
+                wait_until(robot.is_moving, 5.0, "moving")
+                c.drop_link(600.0, "silent", at=at)
+                t0 = time.monotonic()
+                with pytest.raises(RobotConnectionError) as exc:
+                    robot.move_l(shifted(START, dy=80.0), 100.0, 500.0, asynchronous=True)
+                t_fault = time.monotonic() - t0
+                assert exc.value.fault_code == 3
+                limit = robot.stream_fresh_s if at == "now" else robot.call_timeout_s
+                assert t_fault < limit + 2.0           # the deadline, not ur_rtde's minutes
+                assert robot.status().state is RobotState.DISCONNECTED
+                robot.stop()                           # a fault handler's stop returns too
+                t0 = time.monotonic()
+                robot.close()                          # the link is still down
+                assert time.monotonic() - t0 < robot.disconnect_timeout_s + 3.0
+                events = c.events()
+                dy_moves = [e for e in events if "movel to [0.4, -0.22," in e]
+                assert (len(dy_moves) == 1) if at == "command" else not dy_moves, events[-8:]
+                c.restore_link()
+                wait_until(robot.reachable, 20.0, "reachable again")
+            robot.open()
+            robot.move_l(START, 300.0, 1500.0)
+            assert np.allclose(robot.tcp_pose().position_mm, START.position_mm, atol=1e-6)
+            assert robot.abandoned_calls == (1 if at == "command" else 0)
+            assert robot.late_disconnects >= 1         # close() did not wait for the robot
+        finally:
+            robot.close()
+        # the disconnects left running while the link was down end once it is back; only
+        # the abandoned move call (blocked inside ur_rtde for good) stays
+        wait_until(lambda: threading.active_count() <= threads_before + robot.abandoned_calls,
+                   20.0, "background disconnects finished")

@@ -21,6 +21,24 @@ do not.  Calls into the control interface are serialised by one lock; each
 async call returns within milliseconds, so :meth:`UrRobot.stop` from another
 thread (the cell's STOP / heartbeat-loss handler) is never held up by a move.
 
+Lost links (docs/RELIABILITY.md, bug 3)
+----------------------------------------
+A ur_rtde control call made into a link that has gone silent never returns:
+``moveL`` waits for the control script's acknowledgement, its receive thread
+gives up after 2.5 s, tries to reconnect inside the call and then waits
+forever.  So (a) before each move the RTDE receive stream must have advanced
+(a new controller timestamp within ``stream_fresh_s``), otherwise
+:class:`RobotConnectionError` and nothing is sent; (b) every control-interface
+call and every ``disconnect`` runs in a helper thread with a deadline
+(``call_timeout_s``); past it the call is *abandoned*: the client object is
+dropped from the driver but kept alive for the life of the process (ur_rtde
+1.6.5 aborts the process when a client is destroyed after its socket died),
+the driver reports DISCONNECTED and raises RobotConnectionError (fault 3);
+(c) the lock is only ever held for a bounded time, so :meth:`close` and
+:meth:`stop` return.  :meth:`open` / :meth:`reconnect` then build fresh
+interfaces.  ``abandoned_calls`` counts the calls given up, ``late_disconnects``
+the disconnects left to finish in the background.
+
 Error mapping
 -------------
 protective or emergency stop -> :class:`RobotStopped` (``state`` names which);
@@ -32,6 +50,7 @@ lost link / a failing ur_rtde call -> :class:`RobotConnectionError` (call
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import logging
 import math
@@ -57,6 +76,9 @@ AT_TARGET_RAD = 0.002
 N_DIGITAL_OUT = 18                   # 0-7 standard, 8-15 configurable, 16-17 tool
 MAX_TOOL_SPEED_MM_S, MAX_TOOL_ACCEL_MM_S2 = 3000.0, 150000.0
 STOP_DECEL_M_S2, STOP_DECEL_RAD_S2 = 2.0, 4.0
+CALL_TIMEOUT_S = 1.5                 # a control call returns in ms; past this the link is lost
+DISCONNECT_TIMEOUT_S = 4.0           # ur_rtde's disconnect sleeps 0.5 s and joins its thread
+STREAM_FRESH_S = 0.5                 # the RTDE stream (250-500 Hz) must advance within this
 
 # keys of the [robot] config section a caller may pass through as options
 _CONFIG_KEYS = {"url", "speed_mm_s", "accel_mm_s2", "vacuum_do", "max_correction_mm",
@@ -89,11 +111,21 @@ class UrRobot:
         A blocking move waits its profile time x1.5 plus this margin.
     emulator : UrEmulatorProcess, optional
         An emulator this driver owns (``sim://ur``); stopped on :meth:`close`.
+    call_timeout_s : float
+        Deadline (s) of one control-interface call (a move command, stop, script
+        re-upload); past it the link is taken as lost and the call abandoned.
+    stream_fresh_s : float
+        Before a move the RTDE stream must show a new sample within this (s).
+    disconnect_timeout_s : float
+        :meth:`close` waits this long (s) for the interfaces to disconnect; on a
+        lost link the rest is left to finish in the background when it is back.
     """
 
     def __init__(self, host: str, *, name: str = "robot", workspace_min_mm=(-1500, -1500, -100),
                  workspace_max_mm=(1500, 1500, 1500), move_timeout_margin_s: float = 5.0,
-                 emulator=None):
+                 emulator=None, call_timeout_s: float = CALL_TIMEOUT_S,
+                 stream_fresh_s: float = STREAM_FRESH_S,
+                 disconnect_timeout_s: float = DISCONNECT_TIMEOUT_S):
         if not host:
             raise ConfigError("ur:// URL needs a host, e.g. ur://192.168.0.20")
         self.host, self.name = host, name
@@ -104,7 +136,18 @@ class UrRobot:
             raise ConfigError(f"workspace limits must be 3 numbers each with min < max, got "
                               f"{self.workspace_min_mm} / {self.workspace_max_mm}")
         self.move_timeout_margin_s = float(move_timeout_margin_s)
+        self.call_timeout_s = float(call_timeout_s)
+        self.stream_fresh_s = float(stream_fresh_s)
+        self.disconnect_timeout_s = float(disconnect_timeout_s)
+        if not (self.call_timeout_s > 0 and self.stream_fresh_s > 0
+                and self.disconnect_timeout_s > 0):
+            raise ConfigError(f"call_timeout_s, stream_fresh_s and disconnect_timeout_s must be "
+                              f"> 0, got {call_timeout_s!r} / {stream_fresh_s!r} / "
+                              f"{disconnect_timeout_s!r}")
         self.emulator = emulator
+        self.abandoned_calls = 0        # control calls given up (blocked inside ur_rtde)
+        self.late_disconnects = 0       # disconnects left to finish in the background
+        self._link_lost = ""            # set when a call was abandoned: the link is not trusted
         self._rcv = self._ctl = self._io = self._dash = None
         self._lock = threading.RLock()
         self._last_move_kind = "l"
@@ -125,14 +168,15 @@ class UrRobot:
         uploaded when the robot is ready (powered, brakes released, safety normal);
         otherwise on recovery."""
         rtde_receive, _c, rtde_io, dashboard_client = _ur_rtde()
-        with self._lock:
+        with self._locked("open"):
             if self._rcv is not None:
-                if self._rcv.isConnected():
+                if not self._link_lost and self._rcv.isConnected():
                     return
                 if not self.reachable():  # link lost earlier: open() reconnects
                     raise RobotConnectionError("robot not reachable (dashboard port 29999 does "
                                                "not answer)", device=self.url, request="open")
                 self._drop_interfaces()
+            self._link_lost = ""
             try:
                 self._dash = dashboard_client.DashboardClient(self.host)
                 self._dash.connect()
@@ -147,8 +191,25 @@ class UrRobot:
         log.info("robot %s connected (%s)", self.name, self.url)
 
     def close(self) -> None:
-        with self._lock:
-            self._drop_interfaces()
+        """Release every interface.  Returns within a bounded time even when the link
+        is lost: a disconnect that does not return in time is abandoned (its client
+        kept alive), and a lock held past every deadline is not waited for."""
+        got = self._lock.acquire(timeout=self.call_timeout_s + self.disconnect_timeout_s)
+        try:
+            if not got:
+                log.error("robot %s: lock still held after %.1f s; abandoning the interfaces",
+                          self.name, self.call_timeout_s + self.disconnect_timeout_s)
+                for attr in ("_ctl", "_io", "_rcv", "_dash"):
+                    obj = getattr(self, attr)
+                    setattr(self, attr, None)
+                    if obj is not None:
+                        _keep_alive(obj)
+            else:
+                self._drop_interfaces()
+            self._link_lost = ""
+        finally:
+            if got:
+                self._lock.release()
         if self.emulator is not None:
             self.emulator.stop()
             self.emulator = None
@@ -159,7 +220,7 @@ class UrRobot:
         Checks first that the controller answers on the dashboard port, so a call
         during the outage fails fast with RobotConnectionError and keeps the old
         interfaces for the next attempt."""
-        with self._lock:
+        with self._locked("reconnect"):
             if not self.reachable(timeout_s):
                 raise RobotConnectionError("robot not reachable (dashboard port 29999 does not "
                                            "answer)", device=self.url, request="reconnect")
@@ -176,17 +237,72 @@ class UrRobot:
             return False
 
     def _drop_interfaces(self) -> None:
+        """Disconnect every interface, all at once (each ur_rtde disconnect sleeps
+        ~0.5 s), within ``disconnect_timeout_s``; one that does not return (a
+        disconnect on a silent link waits for the robot's answer) is left to
+        finish in its thread and its client kept alive."""
+        calls = []
         for attr in ("_ctl", "_io", "_rcv", "_dash"):
             obj = getattr(self, attr)
             setattr(self, attr, None)
             if obj is None:
                 continue
-            try:
-                obj.disconnect()
-            except RuntimeError as exc:
-                log.debug("disconnect %s: %s", attr, exc)
-                if attr == "_io":
-                    _dispose_broken_io(obj)
+
+            def release(obj=obj, attr=attr):
+                try:
+                    obj.disconnect()
+                except RuntimeError as exc:
+                    log.debug("disconnect %s: %s", attr, exc)
+                    if attr == "_io":
+                        _dispose_broken_io(obj)
+            calls.append((attr, obj, _BoundedCall(f"ur_rtde {attr[1:]} disconnect", release)))
+        deadline = time.monotonic() + self.disconnect_timeout_s
+        for attr, obj, call in calls:
+            if not call.wait(max(0.0, deadline - time.monotonic())):
+                log.warning("robot %s: %s disconnect did not return within %.1f s; left to "
+                            "finish in the background, the client kept alive", self.name,
+                            attr[1:], self.disconnect_timeout_s)
+                self.late_disconnects += 1
+                _keep_alive(obj, call)
+
+    @contextlib.contextmanager
+    def _locked(self, request: str):
+        """The driver lock, waited for at most one call deadline plus a disconnect:
+        every holder is bounded, so failing to get it means something is badly wrong."""
+        if not self._lock.acquire(timeout=self.call_timeout_s + self.disconnect_timeout_s + 1.0):
+            raise RobotConnectionError("robot driver busy: a previous call is still running "
+                                       "past its deadline", device=self.url, request=request)
+        try:
+            yield
+        finally:
+            self._lock.release()
+
+    def _ctl_call(self, request: str, fn, timeout_s: float | None = None):
+        """Run ``fn(ctl)`` on the control interface in a helper thread with a deadline.
+
+        Past the deadline the call is abandoned: the control interface is dropped
+        from the driver and kept alive (never destroyed: see :func:`_keep_alive`),
+        the link is marked lost (status DISCONNECTED until :meth:`open` /
+        :meth:`reconnect`) and RobotConnectionError is raised.  A RuntimeError
+        from ur_rtde is RobotConnectionError too."""
+        ctl = self._ctl
+        timeout_s = self.call_timeout_s if timeout_s is None else timeout_s
+        call = _BoundedCall(f"ur_rtde {request[:40]}", lambda: fn(ctl))
+        if not call.wait(timeout_s):
+            self.abandoned_calls += 1
+            if self._ctl is ctl:
+                self._ctl = None
+            _keep_alive(ctl, call)
+            self._link_lost = f"{request} did not return within {timeout_s:g} s"
+            log.error("robot %s: ur_rtde %s did not return within %.1f s: link lost, control "
+                      "interface abandoned", self.name, request, timeout_s)
+            raise RobotConnectionError(f"robot link lost: {self._link_lost} (the ur_rtde call "
+                                       "was abandoned)", device=self.url, request=request)
+        try:
+            return call.result()
+        except RuntimeError as exc:
+            raise RobotConnectionError(f"robot link lost during {request}: {exc}",
+                                       device=self.url, request=request) from None
 
     def _connect_control(self) -> None:
         _r, rtde_control, _i, _d = _ur_rtde()
@@ -202,6 +318,9 @@ class UrRobot:
         r = self._rcv
         if r is None:
             raise RobotConnectionError("robot not connected (call open())", device=self.url)
+        if self._link_lost:
+            raise RobotConnectionError(f"robot link lost ({self._link_lost}); reconnect",
+                                       device=self.url, request="status")
         if not r.isConnected():
             raise RobotConnectionError("robot link lost (RTDE receive disconnected)",
                                        device=self.url, request="status")
@@ -293,26 +412,41 @@ class UrRobot:
         return self._ctl
 
     def _restart_script(self) -> None:
-        try:
-            self._ctl.reuploadScript()
-        except RuntimeError as exc:
-            raise RobotConnectionError(f"re-uploading the control script failed: {exc}",
-                                       device=self.url) from None
+        # reuploadScript waits up to 5 s for the program to run
+        self._ctl_call("re-upload the control script", lambda c: c.reuploadScript(),
+                       timeout_s=self.call_timeout_s + 6.0)
         deadline = time.monotonic() + 5.0
-        while not (self._dash.running() and self._receiver().getRuntimeState() == 2):
+        ctl = self._ctl
+        # running on the dashboard and in both RTDE streams (the control interface's own
+        # stream can be a sample behind the receiver's: a stale async-progress word from
+        # before the stop would read as a move in progress)
+        while not (self._dash.running() and self._receiver().getRuntimeState() == 2
+                   and ctl is not None and ctl.getAsyncOperationProgress() < 0):
             if time.monotonic() > deadline:
                 raise DeviceTimeout("the control script did not start within 5 s",
                                     device=self.url, request="reupload script")
             time.sleep(0.01)
 
+    def _check_stream_fresh(self, request: str) -> None:
+        """Raise RobotConnectionError unless the RTDE stream shows a new controller
+        timestamp within ``stream_fresh_s``: a control call into a link that has gone
+        silent blocks inside ur_rtde, so it must not be made."""
+        r = self._receiver()
+        t0 = r.getTimestamp()
+        deadline = time.monotonic() + self.stream_fresh_s
+        while r.getTimestamp() == t0:
+            if time.monotonic() > deadline or not r.isConnected():
+                self._link_lost = f"no RTDE sample for {self.stream_fresh_s:g} s"
+                raise RobotConnectionError(
+                    f"robot link silent (no RTDE sample for {self.stream_fresh_s:g} s); "
+                    "nothing sent", device=self.url, request=request)
+            time.sleep(0.001)
+
     def _send_move(self, kind: str, request: str, call, expected_s: float) -> None:
-        with self._lock:
-            ctl = self._control(request)
-            try:
-                ok = call(ctl)
-            except RuntimeError as exc:
-                raise RobotConnectionError(f"robot link lost during {request}: {exc}",
-                                           device=self.url, request=request) from None
+        with self._locked(request):
+            self._control(request)
+            self._check_stream_fresh(request)
+            ok = self._ctl_call(request, call)
             if not ok:
                 for _ in range(20):  # the RTDE stream may be a few samples behind the stop
                     self._raise_if_stopped(request)
@@ -413,20 +547,19 @@ class UrRobot:
     def stop(self) -> None:
         """Decelerate and stop any motion now (safe to call from another thread)."""
         self._stop_requested = True
-        with self._lock:
-            ctl = self._ctl
-            if ctl is None:
+        with self._locked("stop"):
+            if self._ctl is None or self._link_lost:
                 return
             try:
                 if self._rcv is None or not self._rcv.isConnected() or \
                         self._rcv.getRuntimeState() != 2:
                     return
-                if self._last_move_kind == "j":
-                    ctl.stopJ(STOP_DECEL_RAD_S2, False)
-                else:
-                    ctl.stopL(STOP_DECEL_M_S2, False)
             except RuntimeError as exc:
                 raise RobotConnectionError(f"stop failed: {exc}", device=self.url) from None
+            if self._last_move_kind == "j":
+                self._ctl_call("stopJ", lambda c: c.stopJ(STOP_DECEL_RAD_S2, False))
+            else:
+                self._ctl_call("stopL", lambda c: c.stopL(STOP_DECEL_M_S2, False))
 
     # -- IO ------------------------------------------------------------------------------------
     def set_digital_out(self, pin: int, value: bool, confirm_timeout_s: float = 0.5) -> None:
@@ -467,7 +600,7 @@ class UrRobot:
         """Recover from a protective stop (or a *released* emergency stop) via the dashboard:
         close the safety popup, unlock, power on and release the brakes when needed, then
         restart the control script.  Raises RobotStopped while the e-stop is still engaged."""
-        with self._lock:
+        with self._locked("unlock"):
             r, dash = self._receiver(), self._dash
             deadline = time.monotonic() + timeout_s
             try:
@@ -528,6 +661,47 @@ class UrRobot:
 _LEAKED: list = []
 
 
+class _BoundedCall:
+    """Run one ur_rtde call in a daemon thread so the caller can stop waiting for it.
+
+    ur_rtde's methods release the GIL, so a call blocked in C++ does not block
+    Python.  (Its constructors hold the GIL: they are not run this way.)"""
+
+    def __init__(self, what: str, fn):
+        self._fn, self._done = fn, threading.Event()
+        self._value = self._exc = None
+        self.thread = threading.Thread(target=self._run, name=what, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        try:
+            self._value = self._fn()
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiting caller
+            self._exc = exc
+        finally:
+            self._fn = None
+            self._done.set()
+
+    def wait(self, timeout_s: float) -> bool:
+        return self._done.wait(timeout_s)
+
+    def result(self):
+        if self._exc is not None:
+            raise self._exc
+        return self._value
+
+
+def _keep_alive(obj, call: _BoundedCall | None = None) -> None:
+    """Keep an abandoned ur_rtde client alive for the life of the process.
+
+    Destroying one whose call is still blocked, or whose socket the robot closed,
+    runs its C++ destructor (disconnect on a dead socket, join of a blocked
+    thread) and can hang or abort the process (ur_rtde 1.6.5).  A few kB per
+    lost link is the price; ``UrRobot.abandoned_calls`` counts them."""
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+    _LEAKED.append((obj, call))
+
+
 def _dispose_broken_io(io) -> None:
     """Release an RTDEIOInterface whose socket the robot closed.
 
@@ -542,8 +716,7 @@ def _dispose_broken_io(io) -> None:
         return
     except RuntimeError as exc:
         log.warning("RTDE IO interface could not be released (%s); keeping it", exc)
-    ctypes.pythonapi.Py_IncRef(ctypes.py_object(io))
-    _LEAKED.append(io)
+    _keep_alive(io)
 
 
 def profile_time_s(dist: float, v: float, a: float) -> float:
@@ -575,7 +748,8 @@ def _fmt_pose(p: Pose) -> str:
 def _driver_options(options: dict) -> dict:
     out = {}
     for k, v in options.items():
-        if k in ("workspace_min_mm", "workspace_max_mm", "move_timeout_margin_s"):
+        if k in ("workspace_min_mm", "workspace_max_mm", "move_timeout_margin_s",
+                 "call_timeout_s", "stream_fresh_s", "disconnect_timeout_s"):
             out[k] = v
         elif k not in _CONFIG_KEYS:
             raise ConfigError(f"unknown robot option {k!r}")
