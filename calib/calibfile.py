@@ -348,6 +348,8 @@ def dp_camera_from_fit(fit, *, lens: LensModel | None = None, device: dict | Non
                                    "rotation_centre_std_mm")}
     residuals["per_view_mm"] = [float(r) for r in fit.residuals_mm]
     residuals.update(extra_residuals or {})
+    if lens is None:
+        lens = getattr(fit, "lens", None)    # a radial term fitted with the mapping
     return CameraCalibration("dp", fit.model, M, lens, params, residuals, dict(device or {}),
                              _now_utc())
 

@@ -98,6 +98,9 @@ class PlanarFit:
     rotation_solved: bool = False
     rotation_centre_std_mm: float = float("nan")
     max_angle_deg: float = 0.0
+    lens: object = None
+    """``calib.lens.LensModel`` of the jointly fitted radial distortion (``radial=True``),
+    else None; ``A_base_px`` then maps *undistorted* pixels."""
 
     @property
     def mirrored(self) -> bool:
@@ -119,11 +122,16 @@ class PlanarFit:
         return float(np.max(r)) if r.size else float("nan")
 
     def pixel_to_base(self, pts_px) -> np.ndarray:
-        """(N, 2) pixels -> (N, 2) base xy mm."""
-        return apply_affine(self.A_base_px, pts_px)
+        """(N, 2) pixels (as detected; undistorted first when ``lens``) -> (N, 2) base xy mm."""
+        from calib.lens import undistort_px
+        p = np.asarray(pts_px, dtype=float).reshape(-1, 2)
+        return apply_affine(self.A_base_px, p if self.lens is None else undistort_px(self.lens, p))
 
     def base_to_pixel(self, pts_mm) -> np.ndarray:
-        return apply_affine(invert_affine(self.A_base_px), pts_mm)
+        """(N, 2) base xy mm -> (N, 2) pixels as the camera sees them."""
+        from calib.lens import distort_px
+        q = apply_affine(invert_affine(self.A_base_px), pts_mm)
+        return q if self.lens is None else distort_px(self.lens, q)
 
     def predict_mark_base(self, tcp_xy_mm, angle_deg: float = 0.0) -> np.ndarray:
         """Where the mark is (base xy, mm) with the TCP at ``tcp_xy_mm`` turned by
@@ -132,7 +140,7 @@ class PlanarFit:
             @ self.mark_offset_mm
 
     def predict_mark_px(self, tcp_xy_mm, angle_deg: float = 0.0) -> np.ndarray:
-        """The mark's predicted pixel (undistorted) for a verification pose."""
+        """The mark's predicted pixel (as the camera sees it) for a verification pose."""
         return self.base_to_pixel(self.predict_mark_base(tcp_xy_mm, angle_deg))[0]
 
     def summary(self) -> dict:
@@ -148,6 +156,7 @@ class PlanarFit:
             "rotation_centre_std_mm": (None if not math.isfinite(self.rotation_centre_std_mm)
                                        else self.rotation_centre_std_mm),
             "max_angle_deg": self.max_angle_deg,
+            "radial_k1": None if self.lens is None else float(np.asarray(self.lens.dist)[0]),
         }
 
 
@@ -232,7 +241,7 @@ def _joint_lstsq(p, t, a_rad, mask, model, flip, with_c):
 def fit_planar_mapping(pixels_px, tcp_xy_mm, angles_deg=None, *, model: str = "affine2d",
                        threshold_mm: float = DEFAULT_THRESHOLD_MM, ref_index: int | None = None,
                        min_rotation_deg: float = 0.5, noise_floor_mm: float = 0.005,
-                       ) -> PlanarFit:
+                       radial: bool = False, image_size_wh=None) -> PlanarFit:
     """Fit the pixel -> base mapping and the rotation centre of one camera.
 
     Parameters
@@ -254,6 +263,13 @@ def fit_planar_mapping(pixels_px, tcp_xy_mm, angles_deg=None, *, model: str = "a
     min_rotation_deg : float
         With rotation views, the largest ``|angle|`` must reach this, else
         :class:`CalibrationError` (the rotation centre would be unusable).
+    radial : bool
+        Solve one radial distortion term (k1 about the image centre,
+        :func:`calib.planar_radial.radial_lens`) jointly with the mapping; pass ``pixels_px`` as
+        detected (not undistorted).  Needs views spread over the field of view
+        (a grid over the whole image); the result's ``lens`` holds it.
+    image_size_wh : (int, int)
+        Image size, needed with ``radial``.
 
     Raises
     ------
@@ -264,6 +280,13 @@ def fit_planar_mapping(pixels_px, tcp_xy_mm, angles_deg=None, *, model: str = "a
     if model not in ("affine2d", "similarity"):
         raise CalibrationError(f"unknown planar model {model!r} (affine2d or similarity)")
     p, t, a_deg = _check_inputs(pixels_px, tcp_xy_mm, angles_deg)
+    if radial:
+        if image_size_wh is None or len(image_size_wh) != 2 or min(image_size_wh) <= 0:
+            raise CalibrationError("a radial distortion fit needs the image size (w, h) px")
+        from calib.planar_radial import fit_radial
+        return fit_radial(p, t, a_deg, image_size_wh, model=model, threshold_mm=threshold_mm,
+                           ref_index=ref_index, min_rotation_deg=min_rotation_deg,
+                           noise_floor_mm=noise_floor_mm)
     a_rad = np.radians(a_deg)
     # views within TRANSLATION_TOL_DEG count as translations for RANSAC and the
     # checks; the joint fit always uses the exact angles

@@ -52,6 +52,7 @@ class WizardSettings:
     coarse_deg: float = 0.5             # first rotations: a rough mark offset
     angles_deg: tuple = (30.0, -30.0)   # rotations about the mark ...
     rotate_points: int = 6              # ... at this many grid points each
+    fit_radial: bool = True             # solve one radial lens term with the mapping
     speed_mm_s: float = 250.0
     accel_mm_s2: float = 1200.0
     settle_s: float = 0.02

@@ -335,7 +335,12 @@ class DpSteps:
         xy, ang = views_from_poses([v.pose for v in views], centre)
         ang = np.where(np.abs(ang) < 1e-3, 0.0, ang)
         px = np.array([v.pixel for v in views])
-        return fit_planar_mapping(px, xy, ang, threshold_mm=self.s.outlier_mm)
+        h, w = next(iter(self.target_img.values())).shape[:2]
+        # the radial term needs views over the whole field: not from the fixture quadrant
+        radial = bool(self.s.fit_radial and self.s.grid_region == "field" and
+                      sum(v.kind == "grid" for v in views) >= 9)
+        return fit_planar_mapping(px, xy, ang, threshold_mm=self.s.outlier_mm, radial=radial,
+                                  image_size_wh=(w, h))
 
     def _verify(self, cam, model, res, span) -> None:
         from calib.planar import planar_angle_deg

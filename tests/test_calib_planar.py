@@ -170,3 +170,52 @@ def test_fit_from_reported_poses_with_tiny_orientation_noise():
     assert truth_error_mm(fit.A_base_px, cam) < 0.02 and not fit.outliers
     # verification: predicted vs (noise-free) observed pixel of a rotation view
     assert np.linalg.norm(fit.predict_mark_px(xy[12], ang[12]) - pix[12]) < 0.3
+
+
+def _radial_views(k1, rng, noise_px=0.05):
+    """Views of a mark over a whole 2592 x 1944 field seen through a radial lens."""
+    from calib.lens import distort_px
+    from calib.planar_radial import radial_lens
+    wh = (2592, 1944)
+    L = np.array([[0.05, 0.0], [0.0, -0.05]])          # px -> mm (a downward view)
+    b = np.array([800.0, -400.0])
+    c = np.array([-700.0, -430.0])                     # a plate corner far off the tool axis
+    ideal = np.array([(u, v) for v in np.linspace(150, 1794, 5) for u in np.linspace(150, 2442, 5)]
+                     + [(1296.0, 972.0)] * 6)
+    ang = np.array([0.0] * 25 + [-30.0, -15.0, -0.5, 0.5, 15.0, 30.0])
+    mark = ideal @ L.T + b
+    R = [np.array([[math.cos(math.radians(a)), -math.sin(math.radians(a))],
+                   [math.sin(math.radians(a)), math.cos(math.radians(a))]]) for a in ang]
+    tcp = mark - np.array([Ri @ c for Ri in R])
+    seen = distort_px(radial_lens(k1, wh), ideal) + rng.normal(0.0, noise_px, ideal.shape)
+    truth = lambda px: np.asarray(px, float) @ L.T + b     # noqa: E731 (ideal px -> mm)
+    return seen, tcp, ang, wh, truth, radial_lens(k1, wh)
+
+
+def test_radial_distortion_is_solved_jointly_and_removes_the_field_corner_error():
+    from calib.lens import undistort_px
+    rng = np.random.default_rng(7)
+    seen, tcp, ang, wh, truth, lens = _radial_views(3e-4, rng)
+    field = np.array([(u, v) for v in (0.0, 972.0, 1943.0) for u in (0.0, 1296.0, 2591.0)])
+    true_mm = truth(undistort_px(lens, field))
+
+    def err(fit):
+        return float(np.max(np.linalg.norm(fit.pixel_to_base(field) - true_mm, axis=1)))
+
+    plain = fit_planar_mapping(seen, tcp, ang)
+    joint = fit_planar_mapping(seen, tcp, ang, radial=True, image_size_wh=wh)
+    assert joint.lens is not None and plain.lens is None
+    assert joint.summary()["radial_k1"] == pytest.approx(3e-4, abs=1e-4)
+    assert err(joint) < 0.006 < err(plain)
+    # the stored lens model round-trips the pixels it was fitted on
+    back = joint.base_to_pixel(joint.pixel_to_base(seen[:5]))
+    assert np.allclose(back, seen[:5], atol=1e-3)
+
+
+def test_radial_fit_without_distortion_stays_near_zero_and_needs_the_image_size():
+    rng = np.random.default_rng(7)
+    seen, tcp, ang, wh, _truth, _lens = _radial_views(0.0, rng)
+    joint = fit_planar_mapping(seen, tcp, ang, radial=True, image_size_wh=wh)
+    assert abs(joint.summary()["radial_k1"]) < 1e-4
+    with pytest.raises(CalibrationError, match="image size"):
+        fit_planar_mapping(seen, tcp, ang, radial=True)

@@ -1,0 +1,57 @@
+"""The wizard's operator interface and settings (fast: no devices)."""
+
+from __future__ import annotations
+
+import io
+
+from controller.config import load_config
+from controller.wizard_common import WizardSettings
+from controller.wizard_ui import Prompter
+
+
+def _run_phase(p: Prompter, n: int) -> None:
+    for i in range(n):
+        p.progress("dp1 grid", i, n)
+    p.progress("dp1 grid", n, n)
+
+
+def test_progress_into_a_pipe_is_a_few_plain_lines_without_carriage_returns():
+    out = io.StringIO()                       # not a terminal
+    p = Prompter(auto=True, stream=out)
+    assert not p.tty
+    _run_phase(p, 40)
+    text = out.getvalue()
+    assert "\r" not in text
+    lines = text.splitlines()
+    assert lines[0] == "dp1 grid: 0/40" and lines[-1] == "dp1 grid: 40/40"
+    assert len(lines) == 5                    # start, three quarters, the end
+
+
+def test_progress_on_a_terminal_redraws_one_bar_and_ends_the_line_before_a_message():
+    out = io.StringIO()
+    p = Prompter(auto=True, stream=out, tty=True)
+    _run_phase(p, 8)
+    assert out.getvalue().count("\r") == 9 and out.getvalue().endswith("8/8\n")
+    p.progress("dp1 verify", 1, 3)
+    p.say("hello")
+    assert out.getvalue().endswith("1/3\nhello\n")
+
+
+def test_auto_answers_show_the_default():
+    out = io.StringIO()
+    p = Prompter(auto=True, stream=out)
+    assert p.ask("Start?", True) and not p.ask("Write anyway?", False)
+    assert "-> yes (--auto)" in out.getvalue() and "-> no (--auto)" in out.getvalue()
+
+
+def test_simulated_speeds_apply_only_when_the_cell_is_simulated():
+    cfg = load_config()
+    cfg["calibration"].update(speed_mm_s=200.0, sim_speed_mm_s=900.0, sim_accel_mm_s2=4000.0,
+                              angles_deg=[25.0, -25.0], grid_n=3)
+    real = WizardSettings.from_config(cfg)
+    sim = WizardSettings.from_config(cfg, simulated=True)
+    assert real.speed_mm_s == 200.0 and real.accel_mm_s2 == cfg["calibration"]["accel_mm_s2"]
+    assert sim.speed_mm_s == 900.0 and sim.accel_mm_s2 == 4000.0
+    assert real.angles_deg == (25.0, -25.0) and real.grid_n == 3
+    cfg["calibration"]["sim_speed_mm_s"] = 0.0
+    assert WizardSettings.from_config(cfg, simulated=True).speed_mm_s == 200.0
