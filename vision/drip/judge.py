@@ -117,7 +117,7 @@ def _inside(polys, pts: np.ndarray, margin_px: float) -> np.ndarray:
 # -- ours: the intersection judge ----------------------------------------------------
 def judge_intersection(model: DripModel, matches: list[Match], min_points: int = 8,
                        lower_ratio: float = 0.55, self_ratio: float = 0.42,
-                       min_cover_px: int = 150):
+                       min_cover_px: int = 150, sharp_ratio: float = 0.9):
     """Layer per match by the intersection judge.
 
     A pair whose fitted outlines share fewer than ``min_cover_px`` pixels (a tube
@@ -143,6 +143,7 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
     # separately for the body and the (thinner-walled) tube ends
     base = []
     under = {}
+    near_matched = []
     for i, m in enumerate(matches):
         pts, crisp = m.extra["pts"], m.extra["crisp"]
         tube = m.extra.get("is_tube", np.zeros(len(pts), bool))
@@ -152,6 +153,7 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
             under[(i, j)] = valid & _inside(polys[j], pts, 3.0)
             covered_any |= _inside(polys[j], pts, -8.0)
         free = valid & ~covered_any
+        near_matched.append(covered_any)
         ref = np.full(len(pts), np.nan)
         for grp in (~tube, tube):
             r = crisp[free & grp]
@@ -193,6 +195,13 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
                 details[i]["pairs"].append((j, "inconclusive", ri, rj))
                 details[j]["pairs"].append((i, "inconclusive", rj, ri))
                 continue
+            elif min(ri, rj) >= sharp_ratio and max(fi, fj) < 0.1:
+                # a small shared area where both parts' edges stay sharp: neither lies
+                # under the other there (a cover always diffuses what is beneath it);
+                # the fitted outlines merely touch
+                details[i]["pairs"].append((j, "touching", ri, rj))
+                details[j]["pairs"].append((i, "touching", rj, ri))
+                continue
             else:
                 i_low = ri < rj
                 conf = abs(ri - rj) / max(ri + rj, 1e-6)
@@ -233,7 +242,10 @@ def judge_intersection(model: DripModel, matches: list[Match], min_points: int =
         if "tube_seg" in m.extra:
             ts = np.asarray(m.extra["tube_scores"])
             trust = trust | (m.extra["is_tube"] & (ts[m.extra["tube_seg"]] >= 0.6))
-        b = np.where(trust, base[i], np.nan)
+        # points on or near a matched neighbour are the pair rule's evidence (an upper
+        # wall crossing a lower part's dark wall loses contrast there); this check is
+        # for covers that were not matched
+        b = np.where(trust & ~near_matched[i], base[i], np.nan)
         blurred = _diffused_cluster(m.extra["pts"], m.extra["crisp"], b, self_ratio)
         if blurred:
             lower[i] = True

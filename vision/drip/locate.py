@@ -380,7 +380,8 @@ def _edge_strength(ux, uy, mag, pts: np.ndarray, dirs: np.ndarray, off) -> np.nd
     the point's own edge normal (polarity kept) within +-2 px along that normal.
 
     Using the component, not the magnitude, keeps a sharp edge of *another* part
-    crossing this one from counting as this part's edge.  NaN outside the patch.
+    crossing this one from counting as this part's edge.  NaN outside the patch
+    and within 3 px of its border.
     """
     h, w = mag.shape
     best = np.full(len(pts), -1.0, np.float32)
@@ -395,4 +396,9 @@ def _edge_strength(ux, uy, mag, pts: np.ndarray, dirs: np.ndarray, off) -> np.nd
         seen |= ok
         best = np.maximum(best, v)
     best[~seen] = np.nan
+    # the gradient is not measured within 3 px of the patch border (zeroed there,
+    # see match.gradients; the patch stops at the frame): unknown, not diffused
+    x0 = pts[:, 0] - off[0]
+    y0 = pts[:, 1] - off[1]
+    best[(x0 < 3) | (x0 > w - 4) | (y0 < 3) | (y0 > h - 4)] = np.nan
     return best
