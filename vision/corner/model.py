@@ -22,6 +22,7 @@ from vision.corner.image import check_roi, gradients, to_gray
 log = logging.getLogger(__name__)
 
 POLARITIES = ("use_polarity", "ignore_global_polarity", "ignore_local_polarity")
+SEGMENT_PX = 24.0  # edge-segment length within which the contrast keeps its sign
 
 
 @dataclass
@@ -103,6 +104,76 @@ class CornerModel:
             dirs = dirs[keep] / norm[keep, None]
             self._cache[key] = (pts[keep].astype(np.float32), dirs.astype(np.float32))
         return self._cache[key]
+
+    def arm_axes(self) -> tuple[float, float] | None:
+        """Normal directions (rad, mod pi) of the two arms of a corner template, or None.
+
+        A template is a two-arm corner when the doubled-angle histogram of its edge
+        normals has two peaks at least 45 deg apart that hold >= 20 % of the points
+        each and >= 70 % together (a plate corner: two straight edges).  Any other
+        shape is scored as one group."""
+        key = ("arm_axes",)
+        if key not in self._cache:
+            phi = np.mod(np.arctan2(self.dirs_xy[:, 1], self.dirs_xy[:, 0]), np.pi)
+            nb = 36
+            hist = np.bincount((phi / np.pi * nb).astype(int) % nb, minlength=nb).astype(float)
+            sm = hist + np.roll(hist, 1) + np.roll(hist, -1)
+            i1 = int(np.argmax(sm))
+            d = np.abs(((np.arange(nb) - i1 + nb // 2) % nb) - nb // 2)
+            sm2 = np.where(d >= nb // 4, sm, -1.0)
+            i2 = int(np.argmax(sm2))
+            axes = None
+            n = float(len(phi))
+            if sm2[i2] > 0:
+                c1, c2 = self._axis_mean(phi, i1, nb), self._axis_mean(phi, i2, nb)
+                lab = self._assign(phi, (c1, c2))
+                near = self._axis_dist(phi, np.where(lab == 0, c1, c2)) < math.radians(20)
+                f1 = float(np.sum(near & (lab == 0))) / n
+                f2 = float(np.sum(near & (lab == 1))) / n
+                if min(f1, f2) >= 0.2 and f1 + f2 >= 0.7:
+                    axes = (c1, c2)
+            self._cache[key] = axes
+        return self._cache[key]
+
+    @staticmethod
+    def _axis_dist(phi, c):
+        return np.abs(np.mod(phi - c + np.pi / 2, np.pi) - np.pi / 2)
+
+    @staticmethod
+    def _axis_mean(phi, i, nb):
+        c = (i + 0.5) * np.pi / nb
+        sel = CornerModel._axis_dist(phi, c) < math.radians(12)
+        z = np.exp(2j * phi[sel]).mean()
+        return float(np.mod(np.angle(z) / 2, np.pi))
+
+    @staticmethod
+    def _assign(phi, axes):
+        return (CornerModel._axis_dist(phi, axes[1]) < CornerModel._axis_dist(phi, axes[0])).astype(np.int8)
+
+    def arms(self, lev: int = 0, dirs: np.ndarray | None = None) -> np.ndarray | None:
+        """Arm label (0 or 1, int8) of each template point at level ``lev`` (or of the given
+        unit directions), None when the template is not a two-arm corner."""
+        axes = self.arm_axes()
+        if axes is None:
+            return None
+        if dirs is None:
+            dirs = self.level(lev)[1]
+        phi = np.mod(np.arctan2(dirs[:, 1], dirs[:, 0]), np.pi)
+        return self._assign(phi, axes)
+
+    def segments(self, pts_xy: np.ndarray, lev: int = 0) -> tuple[np.ndarray, int]:
+        """Edge-segment id of each template point (``pts_xy`` at level ``lev``) and their count.
+
+        Segments are cells of :data:`SEGMENT_PX` full-resolution pixels (at least 4 level
+        pixels).  With ``ignore_local_polarity`` the sign of the contrast may change from
+        one segment to the next, not within one: a plate's edge changes polarity only
+        where the film beneath it changes (tens of pixels), while a free sign per point
+        lets pure noise match any orientation (a flat area would score ~0.5)."""
+        cs = max(SEGMENT_PX / 2.0 ** lev, 4.0)
+        q = np.floor(np.asarray(pts_xy, np.float64) / cs).astype(np.int64)
+        _, ids = np.unique((q[:, 0] << 20) + q[:, 1], return_inverse=True)
+        ids = ids.ravel().astype(np.int32)
+        return ids, int(ids.max()) + 1 if len(ids) else 0
 
     def auto_levels(self, image_shape=None, max_levels: int = 4, min_points: int = 24,
                     min_radius_px: float = 40.0) -> int:
@@ -204,12 +275,64 @@ def _default_surface_roi(pts_rel: np.ndarray, dirs: np.ndarray, corner, shape):
     return roi
 
 
+def _fit_line(p: np.ndarray, n0: np.ndarray, iters: int = 6, c_px: float = 0.75):
+    """Robust line through points ``p`` (N, 2) with normal near ``n0``: Tukey-weighted
+    orthogonal least squares.  Returns (unit normal n, offset d, residuals n.p - d)."""
+    n = n0 / np.linalg.norm(n0)
+    d = float(np.median(p @ n))
+    w = np.ones(len(p))
+    for _ in range(iters):
+        r = p @ n - d
+        s = max(1.4826 * float(np.median(np.abs(r))), 0.25)
+        u = r / (4.685 * max(s, c_px / 2))
+        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+        if w.sum() < 4:
+            break
+        c = (p * w[:, None]).sum(0) / w.sum()
+        q = (p - c) * np.sqrt(w)[:, None]
+        _, vec = np.linalg.eigh(q.T @ q)
+        n = vec[:, 0] if vec[:, 0] @ n >= 0 else -vec[:, 0]
+        d = float(c @ n)
+    return n, d, p @ n - d
+
+
+def _straighten(model: CornerModel, max_resid_px: float = 1.5) -> int:
+    """Move each arm's template points onto the arm's robustly fitted straight line and
+    give them the line's normal (signs kept): a plate's edges are straight, while the
+    Canny points of a low-contrast edge wander with the texture and noise beside it.
+    Points farther than ``max_resid_px`` from the line (the rounded corner, stray
+    edges) are left as taught.  Returns the number of points moved."""
+    axes = model.arm_axes()
+    if axes is None:
+        return 0
+    lab = model.arms(dirs=model.dirs_xy)
+    pts = model.points_xy.astype(np.float64)
+    dirs = model.dirs_xy.astype(np.float64)
+    moved = 0
+    for k, ax in enumerate(axes):
+        n0 = np.array([math.cos(ax), math.sin(ax)])
+        sel = np.flatnonzero((lab == k) & (np.abs(dirs @ n0) > math.cos(math.radians(20))))
+        if len(sel) < 20:
+            continue
+        n, d, r = _fit_line(pts[sel], n0)
+        ok = np.abs(r) <= max_resid_px
+        idx = sel[ok]
+        pts[idx] -= r[ok][:, None] * n[None, :]
+        sg = np.sign(dirs[idx] @ n)
+        dirs[idx] = sg[:, None] * n[None, :]
+        moved += len(idx)
+    model.points_xy = pts.astype(np.float32)
+    model.dirs_xy = dirs.astype(np.float32)
+    model._cache.clear()
+    return moved
+
+
 def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str = "ignore_local_polarity",
                  lambda_: float = 0.5, tau_score: float = 0.8, tau_grad: float = 0.98,
                  min_contrast: float | None = None, canny_low: float | None = None,
                  canny_high: float | None = None, smooth_sigma: float = 1.5,
                  min_component_px: int = 30, noise_floor: float = 1.5,
-                 max_points: int = 1500) -> CornerModel:
+                 max_points: int = 1500, straight_edges: bool = True) -> CornerModel:
     """Teach a corner model from one training image.
 
     Parameters
@@ -244,6 +367,9 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
         surface is taken as this noisy.
     max_points : int
         The template is thinned evenly to at most this many edge points.
+    straight_edges : bool
+        For a two-arm corner template, move each arm's points onto its robustly fitted
+        straight line (see :func:`_straighten`); other shapes are kept as taught.
 
     Returns
     -------
@@ -313,6 +439,8 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
                         polarity=polarity, lambda_=float(lambda_), tau_score=float(tau_score),
                         tau_grad=float(tau_grad), min_contrast=float(min_contrast),
                         smooth_sigma=float(smooth_sigma), reference_xy=(cx, cy), train_shape=(h, w))
+    if straight_edges:
+        _straighten(model)
     log.info("taught corner at (%.1f, %.1f): %d edge points, radius %.0f px, surface std %.2f, gz %.1f",
              cx, cy, len(pts), model.radius_px, std_t, gz)
     return model

@@ -96,11 +96,26 @@ def _unit(gx, gy, thr):
     return gx * inv, gy * inv
 
 
-def _combine(c: np.ndarray, polarity: str, axis: int) -> np.ndarray:
+def _combine(c: np.ndarray, polarity: str, axis: int, seg=None) -> np.ndarray:
+    """Shape score from per-point cosines ``c`` (P, N) along ``axis`` = 1.
+
+    ``seg`` = (one-hot (N, C) float32 matrix of edge segments) for
+    ``ignore_local_polarity``: the sign may differ between segments, not within one
+    (sum over segments of |sum of the segment's cosines|, over N)."""
     if polarity == "ignore_local_polarity":
-        return np.abs(c).mean(axis)
+        if seg is None:
+            return np.abs(c).mean(axis)
+        return np.abs(c @ seg).sum(axis) / c.shape[axis]
     s = c.mean(axis)
     return np.abs(s) if polarity == "ignore_global_polarity" else s
+
+
+def _seg_matrix(model, pts, lev):
+    """One-hot (N, C) float32 matrix of the points' edge segments (see CornerModel.segments)."""
+    ids, n = model.segments(pts, lev)
+    m = np.zeros((len(ids), max(n, 1)), np.float32)
+    m[np.arange(len(ids)), ids] = 1.0
+    return m
 
 
 def _pyramid(gray: np.ndarray, levels: int) -> list[np.ndarray]:
@@ -190,8 +205,9 @@ class _Roi:
         self.ux_flat, self.uy_flat = self.ux.ravel(), self.uy.ravel()
         self.h, self.w = g.shape
 
-    def scores(self, pts, dirs, xs, ys, angles_deg, polarity, greedy=None):
-        """Shape scores of poses (every angle x every (x, y)), shape (A, P)."""
+    def scores(self, pts, dirs, xs, ys, angles_deg, polarity, greedy=None, seg=None):
+        """Shape scores of poses (every angle x every (x, y)), shape (A, P); ``seg``: the
+        points' segment matrix for ``ignore_local_polarity`` (see :func:`_combine`)."""
         out = np.empty((len(angles_deg), len(xs)), np.float32)
         for k, a_deg in enumerate(angles_deg):
             R = _rot(math.radians(a_deg))
@@ -206,13 +222,16 @@ class _Roi:
             if greedy is None:
                 c = np.take(self.ux_flat, flat) * d[:, 0] + np.take(self.uy_flat, flat) * d[:, 1]
                 c[~inside] = 0.0
-                out[k] = _combine(c, polarity, 1)
+                out[k] = _combine(c, polarity, 1, seg)
             else:
-                out[k] = self._greedy(flat, inside, d, polarity, *greedy)
+                out[k] = self._greedy(flat, inside, d, polarity, seg, *greedy)
         return out
 
-    def _greedy(self, flat, inside, d, polarity, s_min, g):
+    def _greedy(self, flat, inside, d, polarity, seg, s_min, g):
+        """HALCON-style early termination on the point-wise sums (with segments, the sum of
+        |cos| bounds the segment score from above, so pruning on it is safe)."""
         n = flat.shape[1]
+        seg_tot = None if seg is None else np.zeros((flat.shape[0], seg.shape[1]), np.float64)
         f = (1.0 - g * s_min) / (1.0 - s_min) if s_min < 1 else 1.0
         alive = np.ones(flat.shape[0], bool)
         total = np.zeros(flat.shape[0], np.float64)
@@ -225,6 +244,8 @@ class _Roi:
             fl = flat[np.ix_(idx, ch)]
             c = np.take(self.ux_flat, fl) * d[ch, 0] + np.take(self.uy_flat, fl) * d[ch, 1]
             c[~inside[np.ix_(idx, ch)]] = 0.0
+            if seg_tot is not None and polarity == "ignore_local_polarity":
+                seg_tot[idx] += c @ seg[ch]
             if polarity == "ignore_local_polarity":
                 c = np.abs(c)
             total[idx] += c.sum(1)
@@ -233,6 +254,8 @@ class _Roi:
             bound = min(s_min - 1.0 + f * j / n, s_min * j / n) * n
             alive[idx[part < bound]] = False
         res = np.abs(total) / n if polarity == "ignore_global_polarity" else total / n
+        if seg_tot is not None and polarity == "ignore_local_polarity":
+            res = np.abs(seg_tot).sum(1) / n
         res[~alive] = -1.0
         return res
 
@@ -259,7 +282,7 @@ def _refine_level(model, img_l, lev, x, y, a_deg, step_deg, polarity, sigma, gre
     gx_, gy_ = np.meshgrid(off + round(x), off + round(y))
     xs, ys = gx_.ravel().astype(np.float32), gy_.ravel().astype(np.float32)
     angs = a_deg + np.arange(-2, 3) * step_deg
-    sc = roi.scores(pts, dirs, xs, ys, angs, polarity, greedy)
+    sc = roi.scores(pts, dirs, xs, ys, angs, polarity, greedy, _seg_matrix(model, pts, lev))
     k, p = np.unravel_index(int(np.argmax(sc)), sc.shape)
     # parabolic interpolation of the angle
     a_best = float(angs[k])
@@ -471,7 +494,7 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
             x, y, a = _subpixel(model, roi, x, y, a, polarity, sign)
         pts, dirs = _thin(model.points_xy, model.dirs_xy, 1500)
         F = float(roi.scores(pts, dirs, np.array([x], np.float32), np.array([y], np.float32),
-                             [a], polarity)[0, 0])
+                             [a], polarity, seg=_seg_matrix(model, pts, 0))[0, 0])
         F = max(F, 0.0)
         s, tg, tl = surface_at(model, gray, x, y, a) if lam < 1 else (0.0, 0.0, 0.0)
         U = lam * F + (1 - lam) * s
