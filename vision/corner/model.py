@@ -275,58 +275,6 @@ def _default_surface_roi(pts_rel: np.ndarray, dirs: np.ndarray, corner, shape):
     return roi
 
 
-def _fit_line(p: np.ndarray, n0: np.ndarray, iters: int = 6, c_px: float = 0.75):
-    """Robust line through points ``p`` (N, 2) with normal near ``n0``: Tukey-weighted
-    orthogonal least squares.  Returns (unit normal n, offset d, residuals n.p - d)."""
-    n = n0 / np.linalg.norm(n0)
-    d = float(np.median(p @ n))
-    w = np.ones(len(p))
-    for _ in range(iters):
-        r = p @ n - d
-        s = max(1.4826 * float(np.median(np.abs(r))), 0.25)
-        u = r / (4.685 * max(s, c_px / 2))
-        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
-        if w.sum() < 4:
-            break
-        c = (p * w[:, None]).sum(0) / w.sum()
-        q = (p - c) * np.sqrt(w)[:, None]
-        _, vec = np.linalg.eigh(q.T @ q)
-        n = vec[:, 0] if vec[:, 0] @ n >= 0 else -vec[:, 0]
-        d = float(c @ n)
-    return n, d, p @ n - d
-
-
-def _straighten(model: CornerModel, max_resid_px: float = 1.5) -> int:
-    """Move each arm's template points onto the arm's robustly fitted straight line and
-    give them the line's normal (signs kept): a plate's edges are straight, while the
-    Canny points of a low-contrast edge wander with the texture and noise beside it.
-    Points farther than ``max_resid_px`` from the line (the rounded corner, stray
-    edges) are left as taught.  Returns the number of points moved."""
-    axes = model.arm_axes()
-    if axes is None:
-        return 0
-    lab = model.arms(dirs=model.dirs_xy)
-    pts = model.points_xy.astype(np.float64)
-    dirs = model.dirs_xy.astype(np.float64)
-    moved = 0
-    for k, ax in enumerate(axes):
-        n0 = np.array([math.cos(ax), math.sin(ax)])
-        sel = np.flatnonzero((lab == k) & (np.abs(dirs @ n0) > math.cos(math.radians(20))))
-        if len(sel) < 20:
-            continue
-        n, d, r = _fit_line(pts[sel], n0)
-        ok = np.abs(r) <= max_resid_px
-        idx = sel[ok]
-        pts[idx] -= r[ok][:, None] * n[None, :]
-        sg = np.sign(dirs[idx] @ n)
-        dirs[idx] = sg[:, None] * n[None, :]
-        moved += len(idx)
-    model.points_xy = pts.astype(np.float32)
-    model.dirs_xy = dirs.astype(np.float32)
-    model._cache.clear()
-    return moved
-
-
 def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str = "ignore_local_polarity",
                  lambda_: float = 0.5, tau_score: float = 0.8, tau_grad: float = 0.98,
                  min_contrast: float | None = None, canny_low: float | None = None,
@@ -369,7 +317,9 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
         The template is thinned evenly to at most this many edge points.
     straight_edges : bool
         For a two-arm corner template, move each arm's points onto its robustly fitted
-        straight line (see :func:`_straighten`); other shapes are kept as taught.
+        straight line, placed where the gray profile crosses half way between the plate's
+        and the outside's levels (see :func:`vision.corner.teach_edges.straighten`);
+        other shapes are kept as taught.
 
     Returns
     -------
@@ -440,7 +390,8 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
                         tau_grad=float(tau_grad), min_contrast=float(min_contrast),
                         smooth_sigma=float(smooth_sigma), reference_xy=(cx, cy), train_shape=(h, w))
     if straight_edges:
-        _straighten(model)
+        from vision.corner.teach_edges import straighten
+        straighten(model, gray)
     log.info("taught corner at (%.1f, %.1f): %d edge points, radius %.0f px, surface std %.2f, gz %.1f",
              cx, cy, len(pts), model.radius_px, std_t, gz)
     return model
