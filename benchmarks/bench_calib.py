@@ -222,6 +222,75 @@ def bench_handeye(trials: int, rng) -> list[str]:
     return rows
 
 
+# -- the wizard's sequence on a 5 MP DP camera (the mark a plate corner far off the tool axis) --
+WIZ_WH = (2592, 1944)
+WIZ_MARK = np.array([-696.0, -434.0])                  # 65-inch plate corner, 0.82 m off axis
+
+
+def _wizard_views(cam: TrueCamera, lens, rng, design: str):
+    """(detected px, tcp xy, angles) of one calibration in the wizard's sequence.
+
+    ``fixture``: the previous default, a 4x4 grid over the quadrant outside the module
+    corner (1000 x 680 px of the view), -30/-15/+15/+30 deg about the mark at the
+    reference; ``field``: a 4x4 grid over the whole view (the template's extent kept
+    inside), +-30 deg about the mark at 6 grid points.  Both: +-0.5 deg about the tool
+    and 3 probe-free grid views as planned (no misses)."""
+    from calib.lens import distort_px
+    from calib.planar import _rot2
+    if design == "fixture":
+        g = [(u, v) for v in np.linspace(1083, 1762, 4) for u in np.linspace(209, 1197, 4)]
+        rot = [(g[5], a) for a in (-30.0, -15.0, 15.0, 30.0)]
+    else:
+        g = [(u, v) for v in np.linspace(346, 1914, 4) for u in np.linspace(48, 2263, 4)]
+        mid = np.array(WIZ_WH) / 2.0
+        pts = sorted(g, key=lambda q: float(np.linalg.norm(np.array(q) - mid)))[:6]
+        rot = [(q, a) for a in (30.0, -30.0) for q in pts]
+    views = [(q, 0.0) for q in g] + [(g[5], -0.5), (g[5], 0.5)] + rot
+    ideal = np.array([q for q, _ in views], float)
+    ang = np.array([a for _, a in views])
+    mark = apply_affine(cam.A_base_px, ideal)
+    tcp = mark - np.array([_rot2(math.radians(a)) @ WIZ_MARK for a in ang])
+    seen_mark = mark + rng.normal(0.0, SIGMA_MM, mark.shape)           # the robot's landing
+    px = distort_px(lens, cam.to_pixel(seen_mark)) + rng.normal(0.0, NOISE_PX, mark.shape)
+    return px, tcp, ang
+
+
+def bench_wizard_sequence(trials: int, rng) -> list[str]:
+    """Truth error over the whole 5 MP field: previous vs new wizard sequence, with and
+    without the jointly fitted radial term, for three lenses."""
+    from calib.lens import undistort_px
+    from calib.planar_radial import radial_lens
+    rows = []
+    cases = [("fixture quadrant, -30/-15/+15/+30 deg at the reference (previous)", "fixture",
+              False),
+             ("whole field, +-30 deg at 6 grid points, affine only", "field", False),
+             ("whole field, +-30 deg at 6 grid points, radial k1 fitted jointly",
+              "field", True),
+             ("whole field, +-30 deg at 6 grid points, radial k1 kept when an F-test (5 %) "
+              "says so", "field", "auto"),
+             ("whole field, +-30 deg at 6 grid points, radial k1 with a prior of 3e-4 (1 sigma)",
+              "field", 3e-4)]
+    for k1 in (-3e-4, 0.0, 3e-4):
+        lens = radial_lens(k1, WIZ_WH)
+        for label, design, radial in cases:
+            te, ce = [], []
+            for _ in range(trials):
+                cam = TrueCamera.make(0.05, float(rng.uniform(-180, 180)), (80.0, -400.0),
+                                      mirrored=bool(rng.integers(2)), image_size_wh=WIZ_WH)
+                px, tcp, ang = _wizard_views(cam, lens, rng, design)
+                prior = radial if isinstance(radial, float) else None
+                fit = fit_planar_mapping(px, tcp, ang, radial=True if prior else radial,
+                                         image_size_wh=WIZ_WH, radial_prior_k1=prior)
+                g = cam.grid_px(9)
+                true_mm = apply_affine(cam.A_base_px, undistort_px(lens, g))
+                te.append(float(np.max(np.linalg.norm(fit.pixel_to_base(g) - true_mm, axis=1))))
+                ce.append(float(np.linalg.norm(fit.mark_offset_mm - WIZ_MARK)))
+            within = 100.0 * np.mean(np.asarray(te) <= 0.02)
+            rows.append(f"| {k1:+.0e} ({k1 * 1620:+.2f} px at the corner) | {label} | "
+                        f"{_stats(te)} | {within:.0f} % | {_stats(ce)} |")
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=50)
@@ -235,6 +304,7 @@ def main(argv=None) -> int:
     out_rows = bench_outlier(args.trials, rng)
     pose_rows = bench_plate_pose(args.trials, rng)
     he_rows = bench_handeye(args.handeye_trials, rng)
+    wiz_rows = bench_wizard_sequence(args.trials, rng)
     wall = time.perf_counter() - t0
     default = [figs[(next(iter(k for k, _ in figs)), n)] for n in CAMERAS]
     te_p95 = max(float(np.percentile(t, 95)) for t, _ in default)
@@ -255,6 +325,11 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|---|", *map_rows, "",
         f"Default sequence, worst camera: truth error p95 {te_p95:.4f} mm, rotation-centre "
         f"error p95 {ce_p95:.4f} mm.", "",
+        "### The wizard's sequence on a 5 MP DP camera (2592 x 1944 px, 0.05 mm/px; mark = "
+        "the 65-inch plate corner 0.82 m off the tool axis; radial lens k1 about the image "
+        "centre, OpenCV model; truth error over the whole field incl. its corners)", "",
+        "| lens k1 | sequence (33-34 views) | truth error over the FOV (mm) | runs <= 0.02 mm "
+        "| rotation-centre error (mm) |", "|---|---|---|---|---|", *wiz_rows, "",
         "### Rotation centre: least squares with the commanded angles vs circumcentre "
         "(3x3 grid + -a/+a at the centre, mark 14.6 mm off axis; error in mm)", "",
         "| rotations | least squares, commanded angles (used) | circumcentre of 3 points |",

@@ -99,6 +99,7 @@ class PlanarFit:
     rotation_centre_std_mm: float = float("nan")
     max_angle_deg: float = 0.0
     lens: object = None
+    radial_evidence: dict | None = None
     """``calib.lens.LensModel`` of the jointly fitted radial distortion (``radial=True``),
     else None; ``A_base_px`` then maps *undistorted* pixels."""
 
@@ -241,7 +242,9 @@ def _joint_lstsq(p, t, a_rad, mask, model, flip, with_c):
 def fit_planar_mapping(pixels_px, tcp_xy_mm, angles_deg=None, *, model: str = "affine2d",
                        threshold_mm: float = DEFAULT_THRESHOLD_MM, ref_index: int | None = None,
                        min_rotation_deg: float = 0.5, noise_floor_mm: float = 0.005,
-                       radial: bool = False, image_size_wh=None) -> PlanarFit:
+                       radial: bool | str = False, image_size_wh=None,
+                       radial_evidence: float = 0.05,
+                       radial_prior_k1: float | None = None) -> PlanarFit:
     """Fit the pixel -> base mapping and the rotation centre of one camera.
 
     Parameters
@@ -263,11 +266,16 @@ def fit_planar_mapping(pixels_px, tcp_xy_mm, angles_deg=None, *, model: str = "a
     min_rotation_deg : float
         With rotation views, the largest ``|angle|`` must reach this, else
         :class:`CalibrationError` (the rotation centre would be unusable).
-    radial : bool
+    radial : bool or "auto"
         Solve one radial distortion term (k1 about the image centre,
         :func:`calib.planar_radial.radial_lens`) jointly with the mapping; pass ``pixels_px`` as
         detected (not undistorted).  Needs views spread over the field of view
-        (a grid over the whole image); the result's ``lens`` holds it.
+        (a grid over the whole image); the result's ``lens`` holds it.  ``"auto"``
+        keeps it only when an F-test at ``radial_evidence`` says it explains the
+        residuals (else ``lens`` is None and ``radial_evidence`` is recorded).
+    radial_prior_k1 : float, optional
+        1-sigma of a Gaussian prior on k1 (``radial=True``): the least-squares k1
+        is shrunk toward 0 by its information against the prior's (MAP).
     image_size_wh : (int, int)
         Image size, needed with ``radial``.
 
@@ -280,11 +288,15 @@ def fit_planar_mapping(pixels_px, tcp_xy_mm, angles_deg=None, *, model: str = "a
     if model not in ("affine2d", "similarity"):
         raise CalibrationError(f"unknown planar model {model!r} (affine2d or similarity)")
     p, t, a_deg = _check_inputs(pixels_px, tcp_xy_mm, angles_deg)
+    if radial not in (False, True, "auto"):
+        raise CalibrationError(f"radial must be True, False or 'auto', got {radial!r}")
     if radial:
         if image_size_wh is None or len(image_size_wh) != 2 or min(image_size_wh) <= 0:
             raise CalibrationError("a radial distortion fit needs the image size (w, h) px")
         from calib.planar_radial import fit_radial
-        return fit_radial(p, t, a_deg, image_size_wh, model=model, threshold_mm=threshold_mm,
+        level = None if radial is True else float(radial_evidence)
+        return fit_radial(p, t, a_deg, image_size_wh, level, radial_prior_k1, model=model,
+                          threshold_mm=threshold_mm,
                            ref_index=ref_index, min_rotation_deg=min_rotation_deg,
                            noise_floor_mm=noise_floor_mm)
     a_rad = np.radians(a_deg)

@@ -31,7 +31,7 @@ def fmt_pose(p: Pose | None) -> str:
 
 
 #: keys of the config's ``[calibration]`` table that map onto WizardSettings fields
-CONFIG_KEYS = ("speed_mm_s", "accel_mm_s2", "settle_s", "grid_n", "angles_deg",
+CONFIG_KEYS = ("speed_mm_s", "accel_mm_s2", "settle_s", "grid_n", "grid_rows", "angles_deg",
                "rotate_points", "verify_poses")
 
 
@@ -43,16 +43,18 @@ class WizardSettings:
     the defaults here are the honest ones for a real cell.
     """
 
-    grid_n: int = 4                     # grid points per image axis, over the whole field
+    grid_n: int = 4                     # grid columns over the whole field ...
+    grid_rows: int = 0                  # ... and rows (0: by the image's aspect, 3 on 4:3)
     grid_region: str = "field"          # "field" (the whole view) or "fixture" (the quadrant
     #                                     outside the module corner only, the old default)
     grid_span_mm: float = 60.0          # "fixture": largest width along each module edge
     inside_margin_mm: float = 4.0       # the teaching view keeps this far outside the module
     probe_mm: float = 3.0               # probe moves that measure the image direction
     coarse_deg: float = 0.5             # first rotations: a rough mark offset
-    angles_deg: tuple = (30.0, -30.0)   # rotations about the mark ...
+    angles_deg: tuple = (40.0, -40.0)   # rotations about the mark ...
     rotate_points: int = 6              # ... at this many grid points each
-    fit_radial: bool = True             # solve one radial lens term with the mapping
+    fit_radial: bool = True             # solve one radial lens term with the mapping ...
+    radial_prior_k1: float = 3e-4       # ... with this prior (1 sigma; 0.5 px at the corner)
     speed_mm_s: float = 250.0
     accel_mm_s2: float = 1200.0
     settle_s: float = 0.02

@@ -239,17 +239,20 @@ class DpSteps:
         return pose_from_cfg(self.prod.get("inspection_pose") or self.dp["inspection_pose"])
 
     def _field_grid_px(self, cam: str, model) -> np.ndarray:
-        """``grid_n x grid_n`` mark positions (px) over the whole view: the template
+        """``grid_n`` x ``grid_rows`` mark positions (px) over the whole view (rows: by the
+        image's aspect unless set, 4 x 3 on a 4:3 sensor); the template
         (its edges and surface, as taught) stays ``field_margin_px`` inside the image."""
         h, w = self.target_img[cam].shape[:2]
-        n, mg = max(2, int(self.s.grid_n)), float(self.s.field_margin_px)
+        mg = float(self.s.field_margin_px)
+        nu = max(2, int(self.s.grid_n))
+        nv = max(2, int(self.s.grid_rows) if self.s.grid_rows else int(round(nu * h / w)))
         x0, y0, x1, y1 = model.bbox
         u0, u1 = mg + max(0.0, -x0), w - 1 - mg - max(0.0, x1)
         v0, v1 = mg + max(0.0, -y0), h - 1 - mg - max(0.0, y1)
         if u1 - u0 < 100 or v1 - v0 < 100:
             raise CalibrationError(f"{cam}: image {w}x{h} too small for a grid of a "
                                    f"{x1 - x0:.0f}x{y1 - y0:.0f} px template")
-        return np.array([(u, v) for v in np.linspace(v0, v1, n) for u in np.linspace(u0, u1, n)])
+        return np.array([(u, v) for v in np.linspace(v0, v1, nv) for u in np.linspace(u0, u1, nu)])
 
     def _fixture_grid_px(self, cam: str, blm, px_per_mm: float) -> np.ndarray:
         """Mark positions (px) over the fixture quadrant outside the module corner,
@@ -340,7 +343,8 @@ class DpSteps:
         radial = bool(self.s.fit_radial and self.s.grid_region == "field" and
                       sum(v.kind == "grid" for v in views) >= 9)
         return fit_planar_mapping(px, xy, ang, threshold_mm=self.s.outlier_mm, radial=radial,
-                                  image_size_wh=(w, h))
+                                  image_size_wh=(w, h),
+                                  radial_prior_k1=self.s.radial_prior_k1 or None)
 
     def _verify(self, cam, model, res, span) -> None:
         from calib.planar import planar_angle_deg

@@ -77,9 +77,20 @@ def calibrate_drip(wiz, cam: str, operator):
     res = CameraResult(cam)
     camera = wiz.devs[cam]
     ch = int(d["light_channel"])
-    level, report = sweep_light(wiz.light, camera, channel=ch, settle_s=float(d["light_settle_s"]),
+    # coarse to fine: 8 levels 32 apart, then the chosen one's neighbours 16 apart (11
+    # grabs instead of 16; the entropy rises with the level until the image clips)
+    coarse = tuple(range(32, 256, 32)) + (255,)
+    level, report = sweep_light(wiz.light, camera, levels=coarse, channel=ch,
+                                settle_s=float(d["light_settle_s"]),
                                 grab_timeout_s=s.grab_timeout_s,
-                                progress=lambda i, n, lv: p.progress(f"{cam} light", i, n))
+                                progress=lambda i, n, lv: p.progress(f"{cam} light", i, n + 3))
+    fine = sorted({max(0, min(255, int(level) + k)) for k in (-16, 0, 16)})
+    level, report = sweep_light(wiz.light, camera, levels=fine, channel=ch,
+                                settle_s=float(d["light_settle_s"]),
+                                grab_timeout_s=s.grab_timeout_s,
+                                progress=lambda i, n, lv: p.progress(f"{cam} light",
+                                                                     len(coarse) + i,
+                                                                     len(coarse) + n))
     p.progress(f"{cam} light", 1, 1)
     res.light_level, res.light_reason = int(level), str(report.reason)
     p.say(f"{cam}: backlight level {level} ({report.reason}); set drip.light_level = {level}")

@@ -127,7 +127,8 @@ def test_wizard_drip_step_sweeps_the_light_teaches_and_maps_the_conveyor(tmp_pat
     from mocks.sim_cell import SimOperator
     cfg = load_config()
     cfg["cell"]["data_dir"] = str(tmp_path / "var")
-    settings = WizardSettings(drip_grid_n=2, drip_angles_deg=(-45.0, 45.0))
+    settings = WizardSettings(drip_grid_n=2, drip_angles_deg=(-45.0, 45.0), speed_mm_s=1000.0,
+                              accel_mm_s2=5000.0)   # the simulated cell: no reason to crawl
     with SimCell(cfg, seed=4, with_plc=False) as sim:
         with open(os.devnull, "w") as quiet:
             wiz = Wizard(sim.cfg, Prompter(auto=True, stream=quiet), cameras=["drip"],
