@@ -144,20 +144,31 @@ def straighten(model, gray: np.ndarray, max_resid_px: float = 1.5) -> int:
     ref = np.asarray(model.reference_xy, np.float64)
     sx0, sy0, sx1, sy1 = (float(v) for v in model.surface_rect)
     ctr = np.array([(sx0 + sx1) / 2, (sy0 + sy1) / 2])
-    moved = 0
+    first = []
     for k, ax in enumerate(axes):
         n0 = np.array([math.cos(ax), math.sin(ax)])
         sel = np.flatnonzero((lab == k) & (np.abs(dirs @ n0) > math.cos(math.radians(20))))
-        if len(sel) < 20:
+        first.append((sel,) + fit_line(pts[sel], n0) if len(sel) >= 20 else None)
+    corner = np.zeros(2)
+    if first[0] is not None and first[1] is not None:
+        A = np.array([first[0][1], first[1][1]])
+        if abs(np.linalg.det(A)) > 0.5:  # arms at least 30 deg apart
+            corner = np.linalg.solve(A, np.array([first[0][2], first[1][2]]))
+    moved = 0
+    for k, fk in enumerate(first):
+        if fk is None:
             continue
-        n, d, r = fit_line(pts[sel], n0)
+        sel, n, d, r = fk
         ok = np.abs(r) <= max_resid_px
         idx = sel[ok]
         on_line = pts[idx] - r[ok][:, None] * n[None, :]
         tdir = np.array([-n[1], n[0]])
         t = on_line @ tdir
         inward = 1.0 if (ctr - on_line.mean(0)) @ n >= 0 else -1.0
-        cr, sigma = _crossings(gray, ref, on_line.astype(np.float32), n, inward, t)
+        # near the corner the profiles run into the other arm's edge: measure beyond it
+        far = np.abs(t - corner @ tdir) > HALF_PX + 8.0
+        cr, sigma = (None, 0.0) if far.sum() < 12 else _crossings(
+            gray, ref, on_line[far].astype(np.float32), n, inward, t[far])
         n_new, shift = n, np.zeros(len(idx))
         if cr is not None and len(cr) >= 3:
             tc, ec, wc = (np.array(v, np.float64) for v in zip(*cr))
