@@ -158,34 +158,48 @@ def locate_drip(model: DripModel, image: np.ndarray):
     L2 = model.levels[2]
     ux2, uy2, _ = M.gradients(pyr.g2, 1.0, 0.2 * L2["mag"])
     # stage A: every peak on a +-4.5 px / +-6 deg grid with a quarter of the points
-    # (greediness pruning); only the best ones go on
+    # (greediness pruning), all peaks in one call; only the best ones go on
     coarse = []
     pA, dA = L2["pts"][::4], L2["dirs"][::4]
-    for (x, y, a, v) in cands:
-        pose = np.array([2 * x + 0.5, 2 * y + 0.5, a])
-        cand = M.grid(pose, [-4.5, -3, -1.5, 0, 1.5, 3, 4.5], [-6, -3, 0, 3, 6])
-        sc = M.score_poses(ux2, uy2, pA, dA, cand, greediness=P["greediness"],
-                           min_score=P["min_score"] * 0.8)
-        k = int(np.argmax(sc))
-        if sc[k] < 0.6 * P["min_score"]:
-            log.debug("peak (%.0f, %.0f, %.0f) scores only %.2f at 1/4", 8 * x, 8 * y, a, sc[k])
-            continue
-        coarse.append((float(sc[k]), cand[k], (x, y, a)))
+    if cands:
+        gridA = [M.grid(np.array([2 * x + 0.5, 2 * y + 0.5, a]),
+                        [-4.5, -3, -1.5, 0, 1.5, 3, 4.5], [-6, -3, 0, 3, 6]) for x, y, a, _ in cands]
+        nA = len(gridA[0])
+        scA = M.score_poses(ux2, uy2, pA, dA, np.concatenate(gridA), greediness=P["greediness"],
+                            min_score=P["min_score"] * 0.8).reshape(len(cands), nA)
+        for (x, y, a, v), cand, sc in zip(cands, gridA, scA):
+            k = int(np.argmax(sc))
+            if sc[k] < 0.6 * P["min_score"]:
+                log.debug("peak (%.0f, %.0f, %.0f) scores only %.2f at 1/4", 8 * x, 8 * y, a,
+                          sc[k])
+                continue
+            coarse.append((float(sc[k]), cand[k], (x, y, a)))
     coarse.sort(key=lambda t: -t[0])
     coarse = coarse[:sum(n_max.values()) + 6]
-    # stage B: refine the survivors with all points, scale 0.96-1.04
+    # stage B: refine the survivors, all in one call per step: +-0.75 px, +-1.5 deg at
+    # scale 0.96 / 1.00 / 1.04 with half the points, then +-0.4 px, +-0.7 deg with all
     scored = []
-    for s0, pose, (x, y, a) in coarse:
-        best, bs, bscale = pose, -1.0, 1.0
-        for sc_ in (0.96, 1.0, 1.04):
-            b, s_ = M.hill_climb(ux2, uy2, L2["pts"][::2], L2["dirs"][::2], pose,
-                                 [([-0.75, 0, 0.75], [-1.5, 0, 1.5])], scale=sc_)
-            if s_ > bs:
-                best, bs, bscale = b, s_, sc_
-        best, s = M.hill_climb(ux2, uy2, L2["pts"], L2["dirs"], best,
-                               [([-0.4, 0, 0.4], [-0.7, 0, 0.7])], scale=bscale)
-        scored.append((s, best, bscale))
-        log.debug("peak (%.0f, %.0f, %.0f) -> %s score %.2f", 8 * x, 8 * y, a, best.round(1), s)
+    if coarse:
+        scales = np.array([0.96, 1.0, 1.04])
+        g1 = [M.grid(pose, [-0.75, 0, 0.75], [-1.5, 0, 1.5]) for _, pose, _ in coarse]
+        n1 = len(g1[0])
+        poses1 = np.concatenate([np.tile(g, (len(scales), 1)) for g in g1])
+        scl1 = np.tile(np.repeat(scales, n1), len(coarse))
+        sc1 = M.score_poses(ux2, uy2, L2["pts"][::2], L2["dirs"][::2], poses1,
+                            scale=scl1).reshape(len(coarse), len(scales) * n1)
+        k1 = np.argmax(sc1, axis=1)
+        best1 = poses1.reshape(len(coarse), -1, 3)[np.arange(len(coarse)), k1]
+        bscale = scales[k1 // n1]
+        g2 = [M.grid(b, [-0.4, 0, 0.4], [-0.7, 0, 0.7]) for b in best1]
+        n2 = len(g2[0])
+        sc2 = M.score_poses(ux2, uy2, L2["pts"], L2["dirs"], np.concatenate(g2),
+                            scale=np.repeat(bscale, n2)).reshape(len(coarse), n2)
+        for i, (_, _, (x, y, a)) in enumerate(coarse):
+            k = int(np.argmax(sc2[i]))
+            best, s = g2[i][k], float(sc2[i][k])
+            scored.append((s, best, float(bscale[i])))
+            log.debug("peak (%.0f, %.0f, %.0f) -> %s score %.2f", 8 * x, 8 * y, a,
+                      best.round(1), s)
     scored.sort(key=lambda t: -t[0])
     accepted: list[tuple[float, np.ndarray, int, float]] = []
     used = {}
@@ -203,9 +217,17 @@ def locate_drip(model: DripModel, image: np.ndarray):
             continue
         used[lab] = used.get(lab, 0) + 1
         accepted.append((s, pose, lab, scl))
+    # a part alone in a component of one part's area has nothing on or under it:
+    # its tube ends (used only by the layer judge) need no fit
+    n_acc = {}
+    for _, _, lab, _ in accepted:
+        n_acc[lab] = n_acc.get(lab, 0) + 1
+    area = {g.label: g.area_px for g in grp}
+    unit3 = model.area_px / 64.0
     matches = []
     for s2, pose, lab, scl in accepted:
-        m = _refine_full(model, pyr, pose, lab, scl)
+        alone = n_acc[lab] == 1 and area.get(lab, np.inf) <= 1.2 * unit3
+        m = _refine_full(model, pyr, pose, lab, scl, tubes=not alone)
         if m is not None and m.score >= P["min_score"]:
             matches.append(m)
     matches.sort(key=lambda m: -m.score)
@@ -213,7 +235,7 @@ def locate_drip(model: DripModel, image: np.ndarray):
 
 
 def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
-                 scale: float = 1.0) -> Match | None:
+                 scale: float = 1.0, tubes: bool = True) -> Match | None:
     P = model.params
     L0 = model.levels[0]
     pts, dirs, labels = L0["pts"], L0["dirs"], L0["labels"]
@@ -228,11 +250,14 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     sel = np.arange(0, len(pts), 4)
     best, s = M.hill_climb(ux, uy, pts[sel], dirs[sel], pose,
                            [([-3, -1.5, 0, 1.5, 3], [-1.5, 0, 1.5])], offset=off, scale=scale)
-    for sc_ in (scale - 0.02, scale + 0.02):
-        b, s_ = M.hill_climb(ux, uy, pts[sel], dirs[sel], best, [([-1, 0, 1], [-0.5, 0, 0.5])],
-                             offset=off, scale=sc_)
-        if s_ > s:
-            best, s, scale = b, s_, sc_
+    # scale -2 % / +2 % around the best pose, one call
+    gs = M.grid(best, [-1, 0, 1], [-0.5, 0, 0.5])
+    cand = np.concatenate([gs, gs])
+    scl = np.repeat([scale - 0.02, scale + 0.02], len(gs))
+    sc = M.score_poses(ux, uy, pts[sel], dirs[sel], cand, off, scale=scl)
+    k = int(np.argmax(sc))
+    if sc[k] > s:
+        best, s, scale = cand[k], float(sc[k]), float(scl[k])
     sel = np.arange(0, len(pts), 2)
     best, s = M.hill_climb(ux, uy, pts[sel], dirs[sel], best,
                            [([-0.75, 0, 0.75], [-0.5, 0, 0.5])], offset=off, scale=scale)
@@ -296,8 +321,14 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     Ts = lambda q: sp[:2] + ((q - model.hinge) @ R.T) @ np.array([[cb, -sb], [sb, cb]]).T  # noqa: E731
     Rl = np.array([[cl, -sl_], [sl_, cl]]) @ Ru
     Rs = np.array([[cb, -sb], [sb, cb]]) @ Ru
-    t_pts, t_dir, t_crisp, polys, t_scores = _fit_tubes(model, ux, uy, mag, off, best, scale,
-                                                        Ts, Tl, Rs, Rl)
+    if tubes:
+        t_pts, t_dir, t_crisp, polys, t_scores = _fit_tubes(model, ux, uy, mag, off, best,
+                                                            scale, Ts, Tl, Rs, Rl)
+        t_seg = model.tubes["seg"]
+    else:
+        t_pts, t_crisp = np.zeros((0, 2)), np.zeros(0, np.float32)
+        polys = [transform(model.tubes["polys"][0].astype(np.float64) * scale, best)]
+        t_scores, t_seg = [0.0] * 4, np.zeros(0, np.int8)
     allp = transform(pts.astype(np.float64) * scale, best)
     rects = [cv2.minAreaRect(allp[labels == k].astype(np.float32))
              for k in np.unique(labels) if (labels == k).sum() >= 3]
@@ -312,7 +343,7 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
                         "crisp": np.concatenate([crisp, t_crisp]),
                         "is_tube": np.r_[np.zeros(len(img_pts), bool), np.ones(len(t_pts), bool)],
                         "labels": labels, "fp_polys": polys, "tube_scores": t_scores,
-                        "tube_seg": np.r_[np.zeros(len(img_pts), np.int8), model.tubes["seg"]]})
+                        "tube_seg": np.r_[np.zeros(len(img_pts), np.int8), t_seg]})
 
 
 def _rot_about(q: np.ndarray, piv: np.ndarray, deg: float) -> np.ndarray:

@@ -67,7 +67,8 @@ def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min
         template point instead of the origin.
     offset : (x0, y0) of the patch ``ux`` within the level image.
     greediness, min_score : HALCON-style pruning on 4 blocks of points.
-    scale : isotropic scale of the template points.
+    scale : isotropic scale of the template points: one float, or (P,) one per pose
+        (many candidates scored in one call).
 
     Returns
     -------
@@ -75,52 +76,76 @@ def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min
     """
     poses = np.asarray(poses, np.float64).reshape(-1, 3)
     h, w = ux.shape
-    c, s = rot(poses[:, 2])
     P = len(poses)
     K = len(pts)
+    rad = np.radians(poses[:, 2])
+    c = np.cos(rad).astype(np.float32)
+    s = np.sin(rad).astype(np.float32)
+    sc = np.broadcast_to(np.asarray(scale, np.float32), (P,))
+    base = pts.astype(np.float32, copy=False)
     if pivot is not None:
-        base = (pts - np.asarray(pivot, np.float32)) * scale
-    else:
-        base = pts * scale if scale != 1.0 else pts
+        base = base - np.asarray(pivot, np.float32)
+    dirs = dirs.astype(np.float32, copy=False)
+    ox = (poses[:, 0] - offset[0] + (pivot[0] if pivot is not None else 0.0)).astype(np.float32)
+    oy = (poses[:, 1] - offset[1] + (pivot[1] if pivot is not None else 0.0)).astype(np.float32)
+    uxf, uyf = ux.ravel(), uy.ravel()
     total = np.zeros(P, np.float64)
+    greedy = greediness > 0 and min_score > 0
+    if not greedy:
+        total += _block_sums(uxf, uyf, w, h, base, dirs, c, s, sc, ox, oy)
+        return np.maximum((total / K).astype(np.float32), 0.0)
     alive = np.arange(P)
-    blocks = np.array_split(np.arange(K), 4) if greediness > 0 and min_score > 0 else [np.arange(K)]
     f = (1 - greediness * min_score) / (1 - min_score) if min_score < 1 else 1.0
     done = 0
-    uxf, uyf = ux.ravel(), uy.ravel()
-    base = base.astype(np.float32, copy=False)
-    dirs = dirs.astype(np.float32, copy=False)
-    c32, s32 = c.astype(np.float32), s.astype(np.float32)
-    for blk in blocks:
+    for blk in np.array_split(np.arange(K), 4):
         if len(alive) == 0:
             break
-        bx, by = base[blk, 0], base[blk, 1]
-        dxt, dyt = dirs[blk, 0], dirs[blk, 1]
-        ca, sa = c32[alive][:, None], s32[alive][:, None]
-        px = (poses[alive, 0] - offset[0]).astype(np.float32)[:, None]
-        py = (poses[alive, 1] - offset[1]).astype(np.float32)[:, None]
-        if pivot is not None:
-            px = px + np.float32(pivot[0])
-            py = py + np.float32(pivot[1])
-        xi = np.clip(np.rint(px + ca * bx - sa * by), 0, w - 1).astype(np.int32)
-        yi = np.clip(np.rint(py + sa * bx + ca * by), 0, h - 1).astype(np.int32)
-        idx = yi * np.int32(w) + xi
-        gx = np.take(uxf, idx)
-        gy = np.take(uyf, idx)
-        # <g, R d> = ca (gx dx + gy dy) + sa (gy dx - gx dy)
-        val = ca * (gx * dxt + gy * dyt) + sa * (gy * dxt - gx * dyt)
-        total[alive] += val.sum(1, dtype=np.float64)
+        total[alive] += _block_sums(uxf, uyf, w, h, base[blk], dirs[blk], c[alive], s[alive],
+                                    sc[alive], ox[alive], oy[alive])
         done += len(blk)
-        if len(blocks) > 1 and done < K:
+        if done < K:
             j = done / K
             need = min(min_score - 1 + f * j, min_score * j)
-            keep = total[alive] / K >= need
-            alive = alive[keep]
+            alive = alive[total[alive] / K >= need]
     out = (total / K).astype(np.float32)
     mask = np.ones(P, bool)
     mask[alive] = False
-    out[mask] = np.minimum(out[mask], min_score - 1e-3) if mask.any() else out[mask]
+    if mask.any():
+        out[mask] = np.minimum(out[mask], min_score - 1e-3)
     return np.maximum(out, 0.0)
+
+
+def _block_sums(uxf, uyf, w, h, base, dirs, c, s, sc, ox, oy):
+    """Sum over template points of <image gradient direction, rotated template direction>
+    for every pose; positions and directions are rotated by one matrix product each."""
+    P = len(c)
+    A = np.empty((2 * P, 2), np.float32)
+    A[:P, 0] = c * sc
+    A[:P, 1] = -s * sc
+    A[P:, 0] = s * sc
+    A[P:, 1] = c * sc
+    XY = A @ base.T                                   # (2P, K): x rows, then y rows
+    XY[:P] += ox[:, None]
+    XY[P:] += oy[:, None]
+    np.rint(XY, out=XY)
+    X, Y = XY[:P], XY[P:]
+    # outside the image: the border pixel, whose direction is zero (see gradients)
+    np.clip(X, 0, w - 1, out=X)
+    np.clip(Y, 0, h - 1, out=Y)
+    Y *= w
+    Y += X
+    idx = Y.astype(np.int32)
+    A[:P, 0] = c
+    A[:P, 1] = -s
+    A[P:, 0] = s
+    A[P:, 1] = c
+    D = A @ dirs.T
+    gx = np.take(uxf, idx)
+    gy = np.take(uyf, idx)
+    gx *= D[:P]
+    gy *= D[P:]
+    gx += gy
+    return gx.sum(1, dtype=np.float64)
 
 
 def grid(center, dxy, dth):
@@ -143,8 +168,11 @@ def hill_climb(ux, uy, pts, dirs, pose, stages, offset=(0.0, 0.0), pivot=None, s
     """Refine a pose (x, y, angle_deg; x right, y down, positive turns +x toward +y)
     over a sequence of (dxy list, dth list) grids; keep the best."""
     best = np.asarray(pose, float)
-    best_s = float(score_poses(ux, uy, pts, dirs, best[None], offset, pivot=pivot,
-                               scale=scale)[0])
+    if stages and 0 in stages[0][0] and 0 in stages[0][1]:
+        best_s = -1.0   # the first grid holds the start pose itself
+    else:
+        best_s = float(score_poses(ux, uy, pts, dirs, best[None], offset, pivot=pivot,
+                                   scale=scale)[0])
     for dxy, dth in stages:
         cand = grid(best, dxy, dth)
         sc = score_poses(ux, uy, pts, dirs, cand, offset, pivot=pivot, scale=scale)
