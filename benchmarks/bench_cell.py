@@ -78,6 +78,7 @@ def dp_figures(recs) -> dict:
     its = [r.iterations for r in ok]
     vis = [v for r in recs if r.extra for v in r.extra.get("vision_ms_per_locate", [])]
     grab = [v for r in recs if r.extra for v in r.extra.get("grab_ms_per_locate", [])]
+    vcpu = [v for r in recs if r.extra for v in r.extra.get("vision_cpu_ms_per_locate", [])]
     over, steps = [], {}
     for r in ok:
         dwell = float(r.extra.get("dwell_s", 0.0))
@@ -96,6 +97,8 @@ def dp_figures(recs) -> dict:
         "iter_max": max(its) if its else None,
         "vision_ms": percentile(vis, 0.5), "vision_p95_ms": percentile(vis, 0.95),
         "grab_ms": percentile(grab, 0.5), "grab_p95_ms": percentile(grab, 0.95),
+        "vision_cpu_ms": percentile(vcpu, 0.5), "vision_cpu_p95_ms": percentile(vcpu, 0.95),
+        "load_avg": _load(),
         "overhead_ms": percentile(over, 0.5), "overhead_p95_ms": percentile(over, 0.95),
         "cycle_s": percentile([r.cycle_s for r in ok], 0.5),
         "motion_s": percentile([r.motion_s for r in ok], 0.5),
@@ -103,6 +106,14 @@ def dp_figures(recs) -> dict:
         "ng_messages": sorted({r.message for r in recs if r.result != "ok"})[:5],
         "codes": _codes(recs),
     }
+
+
+def _load() -> str:
+    import os
+    try:
+        return " / ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:
+        return "?"
 
 
 def _codes(recs) -> dict:
@@ -157,8 +168,10 @@ def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
                f"| true angle residual, median | {_f(dp['angle_median_deg'], '.5f')} deg | <= {T['angle_median_deg']} deg | {_mark(dp['angle_median_deg'], T['angle_median_deg'])} |",
                f"| iterations, median / max | {_f(dp['iter_median'], 'g')} / {_f(dp['iter_max'], 'g')} | <= 2 / <= 5 | {_mark(dp['iter_median'], 2)} / {_mark(dp['iter_max'], 5)} |",
                f"| vision per locate (2 cameras), median / p95 | {_f(dp['vision_ms'], '.0f')} / {_f(dp['vision_p95_ms'], '.0f')} ms | <= 250 ms | {_mark(dp['vision_ms'], T['vision_ms'])} |",
+               f"| vision CPU per locate (slower camera's match thread), median / p95 | {_f(dp['vision_cpu_ms'], '.0f')} / {_f(dp['vision_cpu_p95_ms'], '.0f')} ms | (<= 250 ms with a core per camera) | {_mark(dp['vision_cpu_ms'], T['vision_ms'])} |",
                f"| grab per locate (2 cameras in parallel: the simulated cameras' render), median / p95 | {_f(dp['grab_ms'], '.0f')} / {_f(dp['grab_p95_ms'], '.0f')} ms | (camera) | |",
                f"| controller overhead per cycle, median / p95 | {_f(dp['overhead_ms'], '.1f')} / {_f(dp['overhead_p95_ms'], '.1f')} ms | <= 50 ms | {_mark(dp['overhead_ms'], T['overhead_ms'])} |",
+               f"| load average at the end (1 / 5 / 15 min) | {dp.get('load_avg', '?')} | | |",
                f"| cycle time, median (motion) | {_f(dp['cycle_s'], '.2f')} s ({_f(dp['motion_s'], '.2f')} s) | | |",
                "", "Cycle-time breakdown (median seconds per step): " +
                ", ".join(f"{k} {v}" for k, v in dp["steps_s"].items()) + "\n"]

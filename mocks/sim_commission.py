@@ -150,9 +150,26 @@ def _teach_corner(img, corner, arm_px: float = 300.0):
     return teach_corner(img, (x, y), shape, surf, polarity="ignore_local_polarity")
 
 
+def _plate_over_fixture(truth: dict, plate_corner_mm, z_mm: float, out_mm: float = 12.0):
+    """TCP pose (tool down) that holds the plate square to the target, moved ``out_mm``
+    toward ``plate_corner_mm`` (x and y): that corner, 5 mm inside the module's in the
+    default products, then lies over the fixture whatever the grip offset."""
+    import math
+    from calib.geometry import Pose, rotate_about_base_z
+    from mocks.world_geometry import Pose2D
+    tx, ty, tdeg = truth["target_pose"]
+    ox, oy, odeg = truth["held"]["offset"]
+    sx, sy = math.copysign(out_mm, plate_corner_mm[0]), math.copysign(out_mm, plate_corner_mm[1])
+    goal = Pose2D(tx, ty, math.radians(tdeg)).compose(Pose2D(sx, sy, 0.0)).compose(
+        Pose2D(ox, oy, math.radians(odeg)).inverse())
+    return rotate_about_base_z(Pose(0.0, 0.0, z_mm, math.pi, 0.0, 0.0), goal.theta_rad, (0, 0),
+                               goal.x_mm, goal.y_mm)
+
+
 def teach_dp(sim, cfg: dict, product: str = "1") -> None:
     """Teach target and plate templates of ``product`` at the true corner pixels: the
-    target from the view with the robot parked, the plate held at the inspection pose."""
+    target from the view with the robot parked, the plate with its corner held over the
+    fixture next to the module (per camera)."""
     from controller.cell.motion import pose_from_config, pose_with_z
     from controller.devices.registry import create_device
     from vision.model_io import save_corner_model
@@ -181,8 +198,13 @@ def teach_dp(sim, cfg: dict, product: str = "1") -> None:
         insp = pose_from_config(pc["inspection_pose"] or dp["inspection_pose"])
         robot.move_l(pose_with_z(insp, insp.z_mm + 100), 1000, 5000)
         robot.move_l(insp, 300, 5000)
-        truth = sim.truth()["corners_px"]
         for n, cam in cams.items():
+            # as an integrator teaches it: the plate's corner held over the dark fixture,
+            # outside the module, so the template carries the plate's own edges (the films'
+            # edges next to it would lock the template onto the module)
+            robot.move_l(_plate_over_fixture(sim.truth(), pc["cameras"][n]["plate_corner_mm"],
+                                             insp.z_mm), 300, 5000)
+            truth = sim.truth()["corners_px"]
             save_corner_model(resolve_path(cfg, pc["cameras"][n]["plate_model"]),
                               _teach_corner(cam.grab(5.0).image, truth[n]["plate"]))
         robot.move_l(pose_with_z(insp, insp.z_mm + 100), 1000, 5000)

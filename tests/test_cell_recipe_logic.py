@@ -22,9 +22,21 @@ def _ctx():
     return ctx
 
 
-def _feed(recipe, poses):
+def _feed(recipe, poses, spread_ok=None):
+    """The recipe's locate replaced by a list of poses (and, per locate, whether the
+    cameras' match angles agreed: default always)."""
     it = iter(poses)
-    recipe._locate = lambda ctx, which, step, iteration, expected, radius: (next(it), 0.0, None)
+    ok = iter(spread_ok) if spread_ok is not None else None
+    calls = []
+
+    def locate(ctx, which, step, iteration, expected, radius, coarse=False):
+        calls.append(coarse)
+        ctx.state["spread_ok"] = True if ok is None else next(ok)
+        if not ctx.state["spread_ok"] and not coarse:
+            raise CycleNg(101, "disagree on the part's rotation")
+        return next(it), 0.0, None
+    recipe._locate = locate
+    return calls
 
 
 def _run_locates(recipe, ctx, n):
@@ -69,3 +81,21 @@ def test_unknown_and_default_products():
     assert r.product_key(cfg, 0) == cfg["dp"]["product_default"] and r.product_key(cfg, 2) == "2"
     with pytest.raises(KeyError):
         r.product_key(cfg, 3)
+
+
+def test_a_first_locate_whose_match_angles_disagree_is_corrected_and_checked_again():
+    """A plate edge along the module's edge pulls one camera's match angle: the first
+    locate takes the pose from the positions but never places on it; the next locate
+    (plate at its goal) must pass the angle check."""
+    r, ctx = DpRecipe(), _ctx()
+    calls = _feed(r, [al.PlanarPose(800.0, 0.0, 0.0), al.PlanarPose(800.0, 0.0, 0.0)],
+                  spread_ok=[False, True])
+    assert _run_locates(r, ctx, 2) == ["correct", "aligned"]
+    assert calls == [True, False]
+    r, ctx = DpRecipe(), _ctx()
+    _feed(r, [al.PlanarPose(800.0, 0.0, 0.0)] * 2, spread_ok=[False, False])
+    assert r.do_locate_plate(ctx) == "correct"
+    ctx.state["iterations"] += 1
+    with pytest.raises(CycleNg) as ei:
+        r.do_locate_plate(ctx)
+    assert ei.value.code == 101

@@ -123,11 +123,13 @@ class DpRecipe(Recipe):
         return x0, y0, x1, y1
 
     def _locate(self, ctx: CycleContext, which: str, step: str, iteration: int, expected,
-                radius_mm: float):
+                radius_mm: float, coarse: bool = False):
         """Find ``which`` ("plate"/"target") corners in all cameras -> (pose, fit_err, base pts).
 
         ``expected``: PlanarPose whose corners (the product's ``{which}_corner_mm``) say
-        where to search, +- ``radius_mm``.
+        where to search, +- ``radius_mm``.  ``coarse``: the match angles' agreement is not
+        required (the pose comes from the corner positions; see :meth:`do_locate_plate`);
+        ``ctx.state["spread_ok"]`` says whether it held.
         """
         from vision.corner import find_corners
         dp, pc = ctx.cfg["dp"], self._product(ctx)
@@ -154,14 +156,14 @@ class DpRecipe(Recipe):
             x0, y0, x1, y1 = self._window(ctx, name, models[name], exp, radius_mm, img.shape)
             if x1 - x0 < 16 or y1 - y0 < 16:
                 return []
-            t_match = time.perf_counter()
+            t_match, c_match = time.perf_counter(), time.thread_time()
             ms = find_corners(models[name], np.ascontiguousarray(img[y0:y1, x0:x1]),
                               angle_range_deg=(-a, a), min_score=float(dp["min_score"]),
                               max_matches=k, lambda_=lam)
-            match_t[name] = (t_match, time.perf_counter())
+            match_t[name] = (t_match, time.perf_counter(), time.thread_time() - c_match)
             return [replace(m, x=m.x + x0, y=m.y + y0) for m in ms]
 
-        match_t: dict[str, tuple[float, float]] = {}
+        match_t: dict[str, tuple[float, float, float]] = {}
         t0 = time.perf_counter()
         res = ctx.cameras.grab_and(cams, find, ctx.token)
         t1 = time.perf_counter()
@@ -188,8 +190,9 @@ class DpRecipe(Recipe):
             pose, err = al.pose_from_corners(local, [b for _, b in combo])
             turns = [sense[c] * m.angle_deg for c, (m, _) in zip(cams, combo)]
             spread = max(turns) - min(turns)
-            ok = err <= max_fit and spread <= max_spread
-            key = (not ok, -min(m.score for m, _ in combo) if ok else err + spread)
+            ok = err <= max_fit and (spread <= max_spread or coarse)
+            key = (not ok, spread > max_spread, -min(m.score for m, _ in combo) if ok
+                   else err + spread)
             if best is None or key < best[0]:
                 best = (key, pose, err, combo, spread)
         _, pose, err, combo, spread = best
@@ -205,6 +208,10 @@ class DpRecipe(Recipe):
         ex.setdefault("vision_ms_per_locate", []).append(round(vis_ms, 2))
         ex.setdefault("grab_ms_per_locate", []).append(round(grab_ms, 2))
         ex.setdefault("locate_ms", []).append(round((t2 - t0) * 1e3, 2))
+        # CPU time of the slower camera's match (its thread): what the wall time would be
+        # with a core per camera and nothing else running
+        ex.setdefault("vision_cpu_ms_per_locate", []).append(
+            round(max([v[2] for v in match_t.values()] or [0.0]) * 1e3, 2))
         for cam, (m, (x_mm, y_mm)) in zip(cams, combo):
             if ctx.recorder:
                 ctx.recorder.detection(step, iteration, cam, m.x, m.y, m.angle_deg, m.score,
@@ -212,7 +219,12 @@ class DpRecipe(Recipe):
         if err > max_fit:
             raise CycleNg(code, f"{which} corners {2 * err:.2f} mm off the product geometry "
                                 f"(wrong product or a false match)")
-        if spread > max_spread:
+        ctx.state["spread_ok"] = spread <= max_spread
+        if spread > max_spread and coarse:
+            log.info("%s corners: match angles disagree by %.2f deg (an edge of the part along "
+                     "another edge, e.g. the module's); pose taken from the corner positions, "
+                     "checked again after the correction", which, spread)
+        elif spread > max_spread:
             raise CycleNg(code, f"{which} corners disagree on the part's rotation by "
                                 f"{spread:.2f} deg (a false match)")
         return pose, err, np.asarray([b for _, b in combo])
@@ -273,8 +285,13 @@ class DpRecipe(Recipe):
         pc = self._product(ctx)
         it = ctx.state["iterations"]
         radius = float(dp["first_search_radius_mm"] if it == 0 else dp["search_radius_mm"])
+        # the first locate only has to bring the plate near its goal: where the grip offset
+        # lays a plate edge along an edge of the module, that camera's match angle is pulled
+        # toward the module's edge while its corner position still fits the geometry; the
+        # pose comes from the positions, and the locate after the correction (plate at its
+        # goal, its edges 5 mm from the module's) must pass the angle check
         plate, err, base = self._locate(ctx, "plate", "locate_plate", it, ctx.state["target"],
-                                        radius)
+                                        radius, coarse=(it == 0))
         corners = [c["plate_corner_mm"] for c in pc["cameras"].values()]
         r = al.residual(plate, ctx.state["target"], corners)
         ctx.state["plate"] = plate
@@ -287,7 +304,8 @@ class DpRecipe(Recipe):
         o.iterations, o.residual_mm, o.residual_deg = it, r.mm, r.deg
         o.x_mm, o.y_mm, o.theta_deg = plate.x_mm, plate.y_mm, plate.theta_deg
         o.extra.setdefault("residuals", []).append([round(r.mm, 5), round(r.deg, 6)])
-        if r.mm <= float(dp["tolerance_mm"]) and r.deg <= float(dp["tolerance_deg"]):
+        if r.mm <= float(dp["tolerance_mm"]) and r.deg <= float(dp["tolerance_deg"]) \
+                and ctx.state.get("spread_ok", True):
             return "aligned"
         if len(hist) >= 2 and r.mm > float(dp["divergence_factor"]) * hist[-2].mm \
                 + float(dp["tolerance_mm"]):
