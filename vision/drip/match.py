@@ -42,11 +42,12 @@ def gradients(gray: np.ndarray, sigma: float = 1.0, mag_min: float = 4.0):
     dx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
     dy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
     mag = cv2.magnitude(dx, dy)
-    inv = np.where(mag >= mag_min, 1.0 / np.maximum(mag, 1e-6), 0.0).astype(np.float32)
+    _, keep = cv2.threshold(mag, float(mag_min) - 1e-4, 1.0, cv2.THRESH_BINARY)
+    inv = cv2.divide(keep, cv2.max(mag, 1e-6))
     # a zero border: points outside the image (clipped onto it) score nothing
     inv[0, :] = inv[-1, :] = 0.0
     inv[:, 0] = inv[:, -1] = 0.0
-    return dx * inv, dy * inv, mag
+    return cv2.multiply(dx, inv), cv2.multiply(dy, inv), mag
 
 
 def rot(deg):

@@ -116,7 +116,17 @@ def binarize(gray: np.ndarray, open_px: int = 3, close_px: int = 5,
         bg_px = max(9, (gray.shape[0] // 6) | 1)
     bg_px |= 1
     g = cv2.GaussianBlur(gray, (0, 0), 1.0)
-    bg = cv2.medianBlur(g, bg_px) if bg_px <= 255 else np.full_like(g, int(np.median(g)))
+    if bg_px > 255:
+        bg = np.full_like(g, int(np.median(g)))
+    elif bg_px >= 21:
+        # the backlight varies slowly (vignetting): its median on a 4x coarser grid,
+        # brought back up, is the same estimate at 1/16 of the cost
+        h, w = g.shape
+        q = cv2.resize(g, (max(1, w // 4), max(1, h // 4)), interpolation=cv2.INTER_AREA)
+        bg = cv2.resize(cv2.medianBlur(q, max(3, (bg_px // 4) | 1)), (w, h),
+                        interpolation=cv2.INTER_LINEAR)
+    else:
+        bg = cv2.medianBlur(g, bg_px)
     dev = cv2.absdiff(g, bg)
     thr, _ = cv2.threshold(dev, 0, 255, cv2.THRESH_BINARY | cv2.THRESH_OTSU)
     thr = max(float(thr), 4.0)
