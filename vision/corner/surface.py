@@ -27,6 +27,7 @@ solved at teach time so that the taught surface's ``T_local`` equals
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -35,10 +36,26 @@ import numpy as np
 SURFACE_SIGMA = 1.0  # Gaussian before the surface statistics (as for the shape gradients)
 
 
+@functools.lru_cache(maxsize=8)
+def _plane_basis(h: int, w: int) -> np.ndarray:
+    """Orthonormal basis (h*w, 3) of the planes a + b x + c y over an h x w patch."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    A = np.stack([np.ones(h * w), xx.ravel() - (w - 1) / 2, yy.ravel() - (h - 1) / 2], 1)
+    q, _ = np.linalg.qr(A)
+    return q.astype(np.float32)
+
+
 def patch_stats(patch_f32: np.ndarray, m: int) -> tuple[float, np.ndarray]:
-    """(std of the gray values, the m largest gradient magnitudes) of a surface patch."""
+    """(std of the gray values about their best plane, the m largest squared gradient
+    magnitudes) of a surface patch.
+
+    The plane is taken out first: vignetting, the lamp's fall-off and a plate's shading
+    are illumination, not texture; on a plate they were the largest part of the std."""
     g = cv2.GaussianBlur(patch_f32, (0, 0), SURFACE_SIGMA, borderType=cv2.BORDER_REPLICATE)
-    std = float(g.std())
+    Q = _plane_basis(*g.shape)
+    v = g.ravel()
+    res = v - Q @ (Q.T @ v)
+    std = float(res.std())
     gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)[1:-1, 1:-1]
     gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)[1:-1, 1:-1]
     mag2 = (gx * gx + gy * gy).ravel()
