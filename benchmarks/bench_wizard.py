@@ -80,7 +80,8 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
         summary = wiz.run()
         wall = time.monotonic() - t0
         results = summary.pop("_results")
-        out = {"wall_s": wall, "ok": summary["ok"], "cameras": {}, "done_at_s": done_at}
+        out = {"wall_s": wall, "ok": summary["ok"], "cameras": {}, "done_at_s": done_at,
+               "speeds": f"{wiz.s.speed_mm_s:g} mm/s, {wiz.s.accel_mm_s2:g} mm/s2"}
         for cam, r in results.items():
             c = summary["cameras"][cam]
             c.update(truth.get(cam, {}))
@@ -132,6 +133,13 @@ def _plate_pose_errors(sim, wiz, results, seed: int, n: int = 5) -> dict:
     return {"n": len(pos_err), "centre_mm": pos_err, "angle_deg": ang_err}
 
 
+def _cpu_s() -> str:
+    """User + system CPU seconds of this process and its finished children."""
+    import resource
+    me, ch = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return f"{me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime:.0f} s"
+
+
 def _load() -> str:
     try:
         return open("/proc/loadavg").read().split()[0]
@@ -171,6 +179,8 @@ def main(argv=None) -> int:
     pe = [e for r in runs for e in r["plate_pose"]["centre_mm"]]
     ae = [e for r in runs for e in r["plate_pose"]["angle_deg"]]
     walls = [r["wall_s"] for r in runs]
+    speeds = runs[0].get("speeds", "n/a")
+    cpu = _cpu_s()
     md = "\n".join([
         "## Calibration wizard (simulated cell)",
         "",
@@ -205,10 +215,15 @@ def main(argv=None) -> int:
         f"{_fmt(max(pe) if pe else None)} mm; angle median "
         f"{_fmt(statistics.median(ae) if ae else None, 5)} deg, max "
         f"{_fmt(max(ae) if ae else None, 5)} deg",
-        "- truth_error_mm is the largest error over the *whole* 130 x 97 mm field; the grid "
-        "covers only the fixture quadrant outside the module corner (where the plate's "
-        "edges are not confused with the module's), so the error far from the grid is an "
-        "extrapolation of the robot's 0.0083 mm per-axis noise (see docs/WIZARD.md).",
+        "- truth_error_mm is the largest error over the *whole* 130 x 97 mm field, image "
+        "corners included. The grid covers the whole field (4 x 3, windowed search), "
+        "+-40 deg about the mark at 6 points, one radial lens term fitted with the map "
+        "(docs/WIZARD.md, \"Why this sequence\"); the robot's 0.0083 mm per-axis landing "
+        "noise, unseen in the reported pose, is the largest noise term.",
+        f"- speeds: the config's calibration.sim_speed_mm_s / sim_accel_mm_s2 (the simulated "
+        f"cell only; {speeds}); a real cell runs at calibration.speed_mm_s (250 mm/s "
+        f"default). The wall time is set by the simulated cameras' 5 MP renders and the "
+        f"load: CPU seconds of the whole run (all processes) {cpu}.",
         "- 3D hand-eye per OpenCV method: see the calibration section (bench_calib).",
     ])
     if not args.no_write:

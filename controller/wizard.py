@@ -191,6 +191,11 @@ class Wizard(DpSteps):
         self.start_move(pose, speed)
         return self.finish_move()
 
+    def _approach_speed(self, section: str = "dp") -> float:
+        """The config's approach speed (``dp`` or ``drip``), scaled only in the simulated cell."""
+        return min(float(self.cfg[section]["approach_speed_mm_s"]) * self.s.approach_scale,
+                   self.s.speed_mm_s)
+
     def grab(self, cam: str):
         """One image; a timeout or a corrupt frame is retried ``grab_retries`` times."""
         from controller.errors import CameraTimeout, FrameError
@@ -212,19 +217,19 @@ class Wizard(DpSteps):
         if not self.p.ask(f"Pick a plate at the feed {fmt_pose(feed)}?", True):
             raise Interrupted("the operator declined the plate pick")
         self.move(up)
-        self.move(feed, float(self.dp["approach_speed_mm_s"]))
+        self.move(feed, self._approach_speed())
         self.robot.set_digital_out(self.vacuum, True)
         time.sleep(float(self.dp["vacuum_settle_s"]))
-        self.move(up, float(self.dp["approach_speed_mm_s"]))
+        self.move(up, self._approach_speed())
 
     def return_plate(self) -> None:
         feed = pose_from_cfg(self.dp["feed_pose"])
         up = shift_pose(feed, dz=float(self.dp["approach_mm"]))
         self.move(up)
-        self.move(feed, float(self.dp["approach_speed_mm_s"]))
+        self.move(feed, self._approach_speed())
         self.robot.set_digital_out(self.vacuum, False)
         time.sleep(float(self.dp["vacuum_settle_s"]))
-        self.move(up, float(self.dp["approach_speed_mm_s"]))
+        self.move(up, self._approach_speed())
 
     # -- the whole sequence --------------------------------------------------------------------
     def run(self) -> dict:

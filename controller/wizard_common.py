@@ -57,6 +57,7 @@ class WizardSettings:
     radial_prior_k1: float = 3e-4       # ... with this prior (1 sigma; 0.5 px at the corner)
     speed_mm_s: float = 250.0
     accel_mm_s2: float = 1200.0
+    approach_scale: float = 1.0         # x the config's approach speeds (simulated cell only)
     settle_s: float = 0.02
     verify_poses: int = 3
     max_rms_mm: float = 0.02            # verdict thresholds
@@ -95,6 +96,8 @@ class WizardSettings:
                         type(getattr(s, k))(v))
         if simulated:
             if float(sec.get("sim_speed_mm_s", 0) or 0) > 0:
+                # the approach / descent moves (dp and drip approach_speed_mm_s) in proportion
+                s.approach_scale = float(sec["sim_speed_mm_s"]) / s.speed_mm_s
                 s.speed_mm_s = float(sec["sim_speed_mm_s"])
             if float(sec.get("sim_accel_mm_s2", 0) or 0) > 0:
                 s.accel_mm_s2 = float(sec["sim_accel_mm_s2"])

@@ -101,7 +101,7 @@ def calibrate_drip(wiz, cam: str, operator):
     wiz.move(_pose(d["home_pose"]))
     operator.do("clear_conveyor", f"Clear the conveyor under camera {cam}")
     wiz.move(up)
-    wiz.move(hold, float(d["approach_speed_mm_s"]))
+    wiz.move(hold, wiz._approach_speed("drip"))
     wiz.robot.set_digital_out(wiz.vacuum, True)
     operator.do("hand_drip_part", "Hang one drip chamber on the gripper (vacuum is on)")
     img = wiz.grab(cam)

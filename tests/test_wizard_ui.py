@@ -52,6 +52,7 @@ def test_simulated_speeds_apply_only_when_the_cell_is_simulated():
     sim = WizardSettings.from_config(cfg, simulated=True)
     assert real.speed_mm_s == 200.0 and real.accel_mm_s2 == cfg["calibration"]["accel_mm_s2"]
     assert sim.speed_mm_s == 900.0 and sim.accel_mm_s2 == 4000.0
+    assert sim.approach_scale == 4.5 and real.approach_scale == 1.0
     assert real.angles_deg == (25.0, -25.0) and real.grid_n == 3
     cfg["calibration"]["sim_speed_mm_s"] = 0.0
     assert WizardSettings.from_config(cfg, simulated=True).speed_mm_s == 200.0
