@@ -1,7 +1,8 @@
 """Soak: many simulated cycles with faults injected at random (issue 7).
 
     .venv/bin/python -m benchmarks.bench_soak [--cycles 1000] [--p 0.05] [--recipe drip]
-        [--names pstop,robot-drop,...] [--seed 7] [--max-minutes M] [--no-write]
+        [--names pstop,robot-drop,...] [--seed 7] [--time-scale 4] [--fault-delay-s 0.4]
+        [--max-minutes M] [--no-write]
 
 The embedded simulated cell (UR emulator, PLC emulator, world, light behind
 their real protocols) runs ``--cycles`` cycles of the cell in this process
@@ -23,10 +24,20 @@ It prints and writes (``docs/BENCHMARKS.md``, section ``soak``):
   first ``--warmup`` cycles to the end (< 50 MB), thread count and open file
   descriptors start vs end.
 
-Every fault name is drawn by default; ``--names`` chooses a subset (the run in
-docs/BENCHMARKS.md left out ``estop`` and ``robot-drop``: see the bugs in
-docs/RELIABILITY.md).  A cell that stops answering for 120 s is reported as
-STALLED.  ``--max-minutes`` stops early and reports how many cycles ran.
+Every fault name is drawn by default (``--names`` chooses a subset).  A cell
+that stops answering for 120 s is reported as STALLED.  ``--max-minutes`` stops
+early and reports how many cycles ran.
+
+A fast simulated cycle: with ``--time-scale K`` (default 4) the UR emulator runs
+every move in 1/K of its real time (speed x K, acceleration x K^2, the same
+paths; its side channel ``set_time_scale``).  On this shared 2-core machine
+about 2 of the ~3 s of a drip cycle were robot motion at the simulated cell's
+already fast speeds; the soak measures the controller (records, fault
+recovery, resources), not the robot, so motion is sped up and everything else
+(the PLC handshake and heartbeat, vision on rendered frames, the light, the
+fault durations: link drop 3 s, heartbeat stop 3 s, e-stop released after 2 s)
+runs in real time.  Robot faults fire ``--fault-delay-s`` into the cycle
+(default 0.4 s, so they land inside the shorter cycle).
 """
 
 from __future__ import annotations
@@ -70,7 +81,8 @@ def log_rows(db: Path) -> list[dict]:
 
 
 def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: float | None,
-         warmup: int, progress=print, on_figures=lambda f: None) -> dict:
+         warmup: int, progress=print, on_figures=lambda f: None, time_scale: float = 4.0,
+         fault_delay_s: float = 0.4) -> dict:
     from benchmarks.sim_commission import commission_config, write_config
     from controller.cell.inject import InjectionPlan, Injection
     from controller.cell.runner import CellRun
@@ -84,13 +96,20 @@ def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: floa
         commission_config(cfg_path, seed, dp=(recipe == "dp"), drip=(recipe == "drip"))
         progress(f"commissioned in {time.monotonic() - t0:.0f} s")
         p_each = p_total / len(names)
-        plan = InjectionPlan([Injection(n, p=p_each) for n in names], seed=seed)
+        plan = InjectionPlan([Injection(n, p=p_each) for n in names], seed=seed,
+                             delay_s=fault_delay_s)
         cfg = load_config(cfg_path)
         recs, marks = [], {}
         t_start = time.monotonic()
         stopped_early = False
         stalled = ""
         with CellRun(cfg, recipe=recipe, cycles=cycles, seed=seed, inject=plan) as run:
+            if time_scale != 1.0:
+                side = run.sim.robot_control()
+                try:
+                    side.set_time_scale(time_scale)
+                finally:
+                    side.close()
             marks["start"] = proc_figures()
             while len(recs) < cycles:
                 if max_s is not None and time.monotonic() - t_start > max_s:
@@ -125,10 +144,14 @@ def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: floa
             db = resolve_path(cfg_run, cfg_run["cell"]["log_db"])
             wall = time.monotonic() - t_start
             rows = log_rows(db)
+            robot = getattr(run.controller, "robot", None)
+            driver = {"abandoned_calls": getattr(robot, "abandoned_calls", None),
+                      "late_disconnects": getattr(robot, "late_disconnects", None)}
             # figures (and the report) before the devices close: a wedged ur_rtde client
             # can abort the process while closing
             f = _figures(recs, fired, left_faulted, plc_records, requested, rows, marks, wall,
                          cycles, stopped_early, stalled, names, p_total, recipe, warmup)
+            f.update(driver=driver, time_scale=time_scale, fault_delay_s=fault_delay_s)
             on_figures(f)
     return f
 
@@ -202,7 +225,11 @@ def markdown(cmd: str, f: dict) -> str:
           + (f" - **STALLED**: {f['stalled']}" if f["stalled"] else "")
           + f" in {f['wall_s']:.0f} s (median cycle {f['cycle_s_median']:.2f} s); results OK "
           f"{f['results']['ok']}, NG {f['results']['ng']}, fault {f['results']['fault']}.  Faults "
-          f"drawn with p = {f['p_total']:.3f} per cycle over {', '.join(f['names'])}.\n",
+          f"drawn with p = {f['p_total']:.3f} per cycle over {', '.join(f['names'])}; robot "
+          f"faults {f['fault_delay_s']:g} s into the cycle.  Fast simulated cycle: the UR "
+          f"emulator runs moves at {f['time_scale']:g}x (speed x{f['time_scale']:g}, "
+          f"acceleration x{f['time_scale'] ** 2:g}, same paths); PLC, vision, light and the "
+          f"fault durations in real time.\n",
           "| figure | measured | target | |", "|---|---|---|---|",
           f"| cycle records: PLC requested / PLC records / cell reports / log rows | "
           f"{f['plc_requested']} / {f['plc_records']} / {f['cell_reports']} / {f['log_rows']} | "
@@ -233,6 +260,11 @@ def markdown(cmd: str, f: dict) -> str:
         md.append(f"- `{n}` (expect {v['expected_code']}): {v['injected']} injected, "
                   f"{v['as_expected']} as expected, {v['recovered']} recovered; codes "
                   f"{json.dumps(v['codes'])}")
+    d = f.get("driver") or {}
+    md.append(f"\nUR driver: {d.get('abandoned_calls')} control call(s) abandoned past their "
+              f"deadline (a link lost while a command was being sent), "
+              f"{d.get('late_disconnects')} disconnect(s) left to finish in the background "
+              "(a link lost at close).")
     md.append("\nResources are this process's (the controller with its PLC emulator and light "
               "emulator threads); the UR emulator and the world server are separate processes. "
               "Peers: none (no other controller in this repository).")
@@ -248,6 +280,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--max-minutes", type=float, default=None)
+    ap.add_argument("--time-scale", type=float, default=4.0,
+                    help="UR emulator moves run this many times faster (1 = real time)")
+    ap.add_argument("--fault-delay-s", type=float, default=0.4,
+                    help="robot faults fire this long into the cycle")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR, stream=sys.stderr)
@@ -260,7 +296,8 @@ def main(argv=None) -> int:
 
     f = soak(args.cycles, args.p, names, args.seed, args.recipe,
              args.max_minutes * 60.0 if args.max_minutes else None, args.warmup,
-             progress=lambda s: print(s, file=sys.stderr, flush=True), on_figures=report)
+             progress=lambda s: print(s, file=sys.stderr, flush=True), on_figures=report,
+             time_scale=args.time_scale, fault_delay_s=args.fault_delay_s)
     ok = (f["lost_records"] == 0 and not f["left_faulted"] and not f["stalled"]
           and all(v["recovered"] == v["injected"] for v in f["faults"].values()))
     return 0 if ok else 1

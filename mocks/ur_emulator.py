@@ -250,6 +250,11 @@ class UrEmulatorControl:
         when the control script takes its next command ("command")."""
         self.request("drop_link", seconds=seconds, mode=mode, at=at)
 
+    def set_time_scale(self, scale: float) -> None:
+        """Moves (and stop ramps) take ``1/scale`` of their real time (speed x scale,
+        acceleration x scale^2, same path): a fast simulated cycle for soaks.  1 = real."""
+        self.request("set_time_scale", scale=float(scale))
+
     def restore_link(self) -> None:
         """End a link drop now (an armed one is disarmed)."""
         self.request("restore_link")

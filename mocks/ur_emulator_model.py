@@ -103,6 +103,7 @@ class UrModel:
         self.executing = False
         self.job: str | None = None
         self.commands_processed = 0      # control-script commands taken (for armed link drops)
+        self.time_scale = 1.0            # > 1: moves take 1/time_scale of their real time
         self.async_active = False
         self.async_wr_count = 0
         self.async_op_id = 0
@@ -249,7 +250,8 @@ class UrModel:
                     self.event("movej_ik: no inverse kinematics solution")
                     return False
                 q1 = self.q.copy()
-        self.motion = Motion(kind, self.pose, self.q, p1, q1, v, a, now)
+        k = self.time_scale   # speed x k, acceleration x k^2: the same path in 1/k of the time
+        self.motion = Motion(kind, self.pose, self.q, p1, q1, v * k, a * k * k, now)
         self.offset_from = self.offset_m.copy()
         self.offset_to = self.rng.normal(0.0, self.noise_sigma_m, 3)
         self.event(f"move{kind} to {np.round(p1, 5).tolist()} v={v:g} a={a:g} "
@@ -337,7 +339,8 @@ class UrModel:
             decel, is_async = d[0], i[1] == 1
             self._stop_async_move()
             if self.motion is not None:
-                self.motion.stop(decel if decel > 0 else 10.0, time.monotonic())
+                self.motion.stop((decel if decel > 0 else 10.0) * self.time_scale ** 2,
+                                 time.monotonic())
             self.event(f"stop{'l' if cmd == CMD_STOPL else 'j'} a={decel:g} async={is_async}")
             if is_async:
                 if self.motion is not None:

@@ -401,6 +401,14 @@ class UrEmulatorServer:
             self.drop_link(float(req.get("seconds", 1.0)), str(req.get("mode", "silent")),
                            str(req.get("at", "now")))
             return {}
+        if cmd == "set_time_scale":
+            k = float(req.get("scale", 1.0))
+            if not 0.1 <= k <= 20.0:
+                raise ValueError(f"time scale must be in [0.1, 20], got {k}")
+            with self.lock:
+                m.time_scale = k
+                m.event(f"time scale {k:g} (moves take 1/{k:g} of their real time)")
+            return {}
         if cmd == "restore_link":
             self.restore_link()
             return {}

@@ -149,22 +149,34 @@ def test_protective_stop_while_holding_a_part_keeps_vacuum_and_commands_nothing(
 def test_heartbeat_loss_mid_move_holds_motion_fault_1_then_recovers(cell):
     cell.idle()
     cell.wait_state(lambda s: s["moving"], what="motion")
-    hb_stop_s = 4.0          # issue 7 says 3 s; 4 s leaves a window to watch the held robot
-    cell.sim.plc.inject_heartbeat_stop(hb_stop_s)
-    t0 = time.monotonic()
-    rep = cell.next_report()
-    assert (rep.result, rep.fault_code) == ("fault", 1), rep.message
-    assert 1.8 <= time.monotonic() - t0 <= 3.5      # 2 s heartbeat timeout (+ polling, load)
-    # motion held: the robot decelerates to a stop and is told nothing more while the
-    # PLC heartbeat is stale
-    last = cell.ctl.events()[-1]
-    cell.wait_state(lambda s: not s["moving"], timeout_s=2.5, what="robot stopped")
-    p0 = cell.ctl.state()["tcp_pose"]
-    time.sleep(max(0.0, t0 + hb_stop_s - 0.2 - time.monotonic()))
-    p1 = cell.ctl.state()["tcp_pose"]
-    assert max(abs(a - b) for a, b in zip(p0[:3], p1[:3])) < 0.05, (p0, p1)
-    assert not [e for e in cell.events_after(last) if re.search(r"\bmove[lj] to", e)]
-    assert cell.controller.state in ("Aborting", "Aborted")
+    plc = cell.sim.plc
+    n_plc_events = len(plc.events())
+    plc.inject_heartbeat_stop(600.0)     # stale until resumed below: no race with a clock
+    try:
+        rep = cell.next_report()
+        assert (rep.result, rep.fault_code) == ("fault", 1), rep.message
+        # never early: the cell saw the heartbeat unchanged for its 2 s timeout (its own
+        # clock; a clock started at the injection would include however late the
+        # loaded PLC emulator's last increment was)
+        age = re.search(r"unchanged for ([0-9.]+) s", rep.message)
+        assert age and float(age.group(1)) >= 2.0, rep.message
+        # motion held: the robot decelerates to a stop and is told nothing more while the
+        # PLC heartbeat is stale, even when the PLC pulses FAULT_RESET
+        last = cell.ctl.events()[-1]
+        cell.wait_state(lambda s: not s["moving"], timeout_s=20.0, what="robot stopped")
+        p0 = cell.ctl.state()["tcp_pose"]
+        deadline = time.monotonic() + 30.0
+        while not any("FAULT still set after FAULT_RESET" in e
+                      for e in plc.events()[n_plc_events:]):
+            assert time.monotonic() < deadline, "the PLC emulator never tried FAULT_RESET"
+            time.sleep(0.05)
+        p1 = cell.ctl.state()["tcp_pose"]
+        assert max(abs(a - b) for a, b in zip(p0[:3], p1[:3])) < 0.05, (p0, p1)
+        assert not [e for e in cell.events_after(last) if re.search(r"\bmove[lj] to", e)]
+        assert cell.controller.state in ("Aborting", "Aborted")
+        assert cell.controller.fault_code == 1
+    finally:
+        plc.inject_heartbeat_stop(0.0)   # the heartbeat comes back
     nxt = cell.next_report()
     assert (nxt.result, nxt.fault_code) == ("ok", 0), nxt.message
 

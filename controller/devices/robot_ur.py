@@ -51,7 +51,6 @@ lost link / a failing ur_rtde call -> :class:`RobotConnectionError` (call
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import logging
 import math
 import socket
@@ -63,6 +62,7 @@ import numpy as np
 from calib.geometry import Pose, matrix_to_rotvec, rotvec_to_matrix
 from controller.devices.base import RobotState, RobotStatus
 from controller.devices.registry import DeviceUrl, register
+from controller.devices.ur_rtde_calls import BoundedCall, dispose_broken_io, keep_alive
 from controller.errors import (ConfigError, DeviceTimeout, MotionLimitError, RobotConnectionError,
                                RobotError, RobotStopped)
 
@@ -203,7 +203,7 @@ class UrRobot:
                     obj = getattr(self, attr)
                     setattr(self, attr, None)
                     if obj is not None:
-                        _keep_alive(obj)
+                        keep_alive(obj)
             else:
                 self._drop_interfaces()
             self._link_lost = ""
@@ -254,8 +254,8 @@ class UrRobot:
                 except RuntimeError as exc:
                     log.debug("disconnect %s: %s", attr, exc)
                     if attr == "_io":
-                        _dispose_broken_io(obj)
-            calls.append((attr, obj, _BoundedCall(f"ur_rtde {attr[1:]} disconnect", release)))
+                        dispose_broken_io(obj)
+            calls.append((attr, obj, BoundedCall(f"ur_rtde {attr[1:]} disconnect", release)))
         deadline = time.monotonic() + self.disconnect_timeout_s
         for attr, obj, call in calls:
             if not call.wait(max(0.0, deadline - time.monotonic())):
@@ -263,7 +263,7 @@ class UrRobot:
                             "finish in the background, the client kept alive", self.name,
                             attr[1:], self.disconnect_timeout_s)
                 self.late_disconnects += 1
-                _keep_alive(obj, call)
+                keep_alive(obj, call)
 
     @contextlib.contextmanager
     def _locked(self, request: str):
@@ -281,18 +281,18 @@ class UrRobot:
         """Run ``fn(ctl)`` on the control interface in a helper thread with a deadline.
 
         Past the deadline the call is abandoned: the control interface is dropped
-        from the driver and kept alive (never destroyed: see :func:`_keep_alive`),
+        from the driver and kept alive (never destroyed: see :func:`~controller.devices.ur_rtde_calls.keep_alive`),
         the link is marked lost (status DISCONNECTED until :meth:`open` /
         :meth:`reconnect`) and RobotConnectionError is raised.  A RuntimeError
         from ur_rtde is RobotConnectionError too."""
         ctl = self._ctl
         timeout_s = self.call_timeout_s if timeout_s is None else timeout_s
-        call = _BoundedCall(f"ur_rtde {request[:40]}", lambda: fn(ctl))
+        call = BoundedCall(f"ur_rtde {request[:40]}", lambda: fn(ctl))
         if not call.wait(timeout_s):
             self.abandoned_calls += 1
             if self._ctl is ctl:
                 self._ctl = None
-            _keep_alive(ctl, call)
+            keep_alive(ctl, call)
             self._link_lost = f"{request} did not return within {timeout_s:g} s"
             log.error("robot %s: ur_rtde %s did not return within %.1f s: link lost, control "
                       "interface abandoned", self.name, request, timeout_s)
@@ -430,11 +430,22 @@ class UrRobot:
     def _check_stream_fresh(self, request: str) -> None:
         """Raise RobotConnectionError unless the RTDE stream shows a new controller
         timestamp within ``stream_fresh_s``: a control call into a link that has gone
-        silent blocks inside ur_rtde, so it must not be made."""
+        silent blocks inside ur_rtde, so it must not be made.  A stream that stalls
+        while the dashboard still answers (a loaded machine) gets one more period."""
         r = self._receiver()
         t0 = r.getTimestamp()
         deadline = time.monotonic() + self.stream_fresh_s
+        second_look = True
         while r.getTimestamp() == t0:
+            if time.monotonic() > deadline and second_look and r.isConnected() and \
+                    self.reachable(min(0.3, self.stream_fresh_s)):
+                # the controller answers on another port: a stalled stream (a loaded
+                # machine), not a lost link; give it one more period
+                second_look = False
+                deadline = time.monotonic() + self.stream_fresh_s
+                log.warning("robot %s: RTDE stream stalled for %.1f s but the dashboard "
+                            "answers; waiting once more", self.name, self.stream_fresh_s)
+                continue
             if time.monotonic() > deadline or not r.isConnected():
                 self._link_lost = f"no RTDE sample for {self.stream_fresh_s:g} s"
                 raise RobotConnectionError(
@@ -656,67 +667,6 @@ class UrRobot:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-_LEAKED: list = []
-
-
-class _BoundedCall:
-    """Run one ur_rtde call in a daemon thread so the caller can stop waiting for it.
-
-    ur_rtde's methods release the GIL, so a call blocked in C++ does not block
-    Python.  (Its constructors hold the GIL: they are not run this way.)"""
-
-    def __init__(self, what: str, fn):
-        self._fn, self._done = fn, threading.Event()
-        self._value = self._exc = None
-        self.thread = threading.Thread(target=self._run, name=what, daemon=True)
-        self.thread.start()
-
-    def _run(self) -> None:
-        try:
-            self._value = self._fn()
-        except BaseException as exc:  # noqa: BLE001 - handed to the waiting caller
-            self._exc = exc
-        finally:
-            self._fn = None
-            self._done.set()
-
-    def wait(self, timeout_s: float) -> bool:
-        return self._done.wait(timeout_s)
-
-    def result(self):
-        if self._exc is not None:
-            raise self._exc
-        return self._value
-
-
-def _keep_alive(obj, call: _BoundedCall | None = None) -> None:
-    """Keep an abandoned ur_rtde client alive for the life of the process.
-
-    Destroying one whose call is still blocked, or whose socket the robot closed,
-    runs its C++ destructor (disconnect on a dead socket, join of a blocked
-    thread) and can hang or abort the process (ur_rtde 1.6.5).  A few kB per
-    lost link is the price; ``UrRobot.abandoned_calls`` counts them."""
-    ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
-    _LEAKED.append((obj, call))
-
-
-def _dispose_broken_io(io) -> None:
-    """Release an RTDEIOInterface whose socket the robot closed.
-
-    ur_rtde 1.6.5 keeps such an interface marked connected; its destructor then
-    sends a pause on the dead socket and the C++ exception aborts the process.
-    Reconnect it first (the link is back) so it disconnects cleanly; if that is
-    impossible, keep it alive for the life of the process instead of crashing.
-    """
-    try:
-        io.reconnect()
-        io.disconnect()
-        return
-    except RuntimeError as exc:
-        log.warning("RTDE IO interface could not be released (%s); keeping it", exc)
-    _keep_alive(io)
 
 
 def profile_time_s(dist: float, v: float, a: float) -> float:
