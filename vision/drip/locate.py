@@ -177,7 +177,7 @@ def locate_drip(model: DripModel, image: np.ndarray):
     coarse.sort(key=lambda t: -t[0])
     coarse = coarse[:sum(n_max.values()) + 6]
     # stage B: refine the survivors, all in one call per step: +-0.75 px, +-1.5 deg at
-    # scale 0.96 / 1.00 / 1.04 with half the points, then +-0.4 px, +-0.7 deg with all
+    # scale 0.96 / 1.00 / 1.04 with a quarter of the points, then +-0.4 px, +-0.7 deg with half
     scored = []
     if coarse:
         scales = np.array([0.96, 1.0, 1.04])
@@ -185,14 +185,14 @@ def locate_drip(model: DripModel, image: np.ndarray):
         n1 = len(g1[0])
         poses1 = np.concatenate([np.tile(g, (len(scales), 1)) for g in g1])
         scl1 = np.tile(np.repeat(scales, n1), len(coarse))
-        sc1 = M.score_poses(ux2, uy2, L2["pts"][::2], L2["dirs"][::2], poses1,
+        sc1 = M.score_poses(ux2, uy2, L2["pts"][::4], L2["dirs"][::4], poses1,
                             scale=scl1).reshape(len(coarse), len(scales) * n1)
         k1 = np.argmax(sc1, axis=1)
         best1 = poses1.reshape(len(coarse), -1, 3)[np.arange(len(coarse)), k1]
         bscale = scales[k1 // n1]
         g2 = [M.grid(b, [-0.4, 0, 0.4], [-0.7, 0, 0.7]) for b in best1]
         n2 = len(g2[0])
-        sc2 = M.score_poses(ux2, uy2, L2["pts"], L2["dirs"], np.concatenate(g2),
+        sc2 = M.score_poses(ux2, uy2, L2["pts"][::2], L2["dirs"][::2], np.concatenate(g2),
                             scale=np.repeat(bscale, n2)).reshape(len(coarse), n2)
         for i, (_, _, (x, y, a)) in enumerate(coarse):
             k = int(np.argmax(sc2[i]))
@@ -247,7 +247,9 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
         return None
     ux, uy, mag = M.gradients(gray, 1.0, 0.2 * L0["mag"])
     off = (ox, oy)
-    sel = np.arange(0, len(pts), 4)
+    # point subsets: the searches need only a share of the 1400 points; the grasp
+    # point's final fit (the large chamber's sub-pixel step) uses all of its own
+    sel = np.arange(0, len(pts), 8)
     best, s = M.hill_climb(ux, uy, pts[sel], dirs[sel], pose,
                            [([-3, -1.5, 0, 1.5, 3], [-1.5, 0, 1.5])], offset=off, scale=scale)
     # scale -2 % / +2 % around the best pose, one call
@@ -258,7 +260,7 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     k = int(np.argmax(sc))
     if sc[k] > s:
         best, s, scale = cand[k], float(sc[k]), float(scl[k])
-    sel = np.arange(0, len(pts), 2)
+    sel = np.arange(0, len(pts), 4)
     best, s = M.hill_climb(ux, uy, pts[sel], dirs[sel], best,
                            [([-0.75, 0, 0.75], [-0.5, 0, 0.5])], offset=off, scale=scale)
     c, si = M.rot(best[2])
@@ -271,7 +273,7 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     lp0 = np.array([best[0], best[1], 0.0])
     lp, ls = M.hill_climb(ux, uy, pl[::3], dl[::3], lp0,
                           [([-1.5, 0, 1.5], [-9, -6, -3, 0, 3, 6, 9])], offset=off)
-    lp, ls = M.hill_climb(ux, uy, pl, dl, lp,
+    lp, ls = M.hill_climb(ux, uy, pl[::2], dl[::2], lp,
                           [([-0.5, 0, 0.5], [-1.5, 0, 1.5]), ([-0.5, 0, 0.5], [-0.6, 0, 0.6])],
                           offset=off)
     lp = M.subpixel(ux, uy, pl, dl, lp, 0.5, 0.5, off)
@@ -288,7 +290,7 @@ def _refine_full(model: DripModel, pyr: Pyramid, pose, group: int,
     sp, ss = M.hill_climb(ux, uy, ps[::2], ds[::2], sp0,
                           [([0.0], np.arange(-mb, mb + 0.1, 1.5)), ([-2, 0, 2], [-1.5, 0, 1.5])],
                           offset=off)
-    sp, ss = M.hill_climb(ux, uy, ps, ds, sp,
+    sp, ss = M.hill_climb(ux, uy, ps[::2], ds[::2], sp,
                           [([-1, 0, 1], [-0.75, 0, 0.75]), ([-0.5, 0, 0.5], [-0.4, 0, 0.4])],
                           offset=off)
     sp = M.subpixel(ux, uy, ps, ds, sp, 0.5, 0.5, off)
