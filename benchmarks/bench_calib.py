@@ -232,19 +232,19 @@ def _wizard_views(cam: TrueCamera, lens, rng, design: str):
 
     ``fixture``: the previous default, a 4x4 grid over the quadrant outside the module
     corner (1000 x 680 px of the view), -30/-15/+15/+30 deg about the mark at the
-    reference; ``field``: a 4x4 grid over the whole view (the template's extent kept
-    inside), +-30 deg about the mark at 6 grid points.  Both: +-0.5 deg about the tool
-    and 3 probe-free grid views as planned (no misses)."""
+    reference (22 views); ``field``: a 4x3 grid over the whole view (the template's
+    extent kept inside), +-40 deg about the mark at 6 grid points (26 views).  Both:
+    +-0.5 deg about the tool; every view found."""
     from calib.lens import distort_px
     from calib.planar import _rot2
     if design == "fixture":
         g = [(u, v) for v in np.linspace(1083, 1762, 4) for u in np.linspace(209, 1197, 4)]
         rot = [(g[5], a) for a in (-30.0, -15.0, 15.0, 30.0)]
     else:
-        g = [(u, v) for v in np.linspace(346, 1914, 4) for u in np.linspace(48, 2263, 4)]
+        g = [(u, v) for v in np.linspace(346, 1914, 3) for u in np.linspace(48, 2263, 4)]
         mid = np.array(WIZ_WH) / 2.0
         pts = sorted(g, key=lambda q: float(np.linalg.norm(np.array(q) - mid)))[:6]
-        rot = [(q, a) for a in (30.0, -30.0) for q in pts]
+        rot = [(q, a) for a in (40.0, -40.0) for q in pts]
     views = [(q, 0.0) for q in g] + [(g[5], -0.5), (g[5], 0.5)] + rot
     ideal = np.array([q for q, _ in views], float)
     ang = np.array([a for _, a in views])
@@ -261,15 +261,12 @@ def bench_wizard_sequence(trials: int, rng) -> list[str]:
     from calib.lens import undistort_px
     from calib.planar_radial import radial_lens
     rows = []
-    cases = [("fixture quadrant, -30/-15/+15/+30 deg at the reference (previous)", "fixture",
+    cases = [("previous: 4x4 grid over the fixture quadrant, -30/-15/+15/+30 deg at the "
+              "reference, affine", "fixture", False),
+             ("4x3 grid over the whole field, +-40 deg at 6 grid points, affine only", "field",
               False),
-             ("whole field, +-30 deg at 6 grid points, affine only", "field", False),
-             ("whole field, +-30 deg at 6 grid points, radial k1 fitted jointly",
-              "field", True),
-             ("whole field, +-30 deg at 6 grid points, radial k1 kept when an F-test (5 %) "
-              "says so", "field", "auto"),
-             ("whole field, +-30 deg at 6 grid points, radial k1 with a prior of 3e-4 (1 sigma)",
-              "field", 3e-4)]
+             ("same, radial k1 kept when an F-test (5 %) says so", "field", "auto"),
+             ("same, radial k1 with a prior of 3e-4 (1 sigma) (the wizard's)", "field", 3e-4)]
     for k1 in (-3e-4, 0.0, 3e-4):
         lens = radial_lens(k1, WIZ_WH)
         for label, design, radial in cases:
@@ -328,7 +325,7 @@ def main(argv=None) -> int:
         "### The wizard's sequence on a 5 MP DP camera (2592 x 1944 px, 0.05 mm/px; mark = "
         "the 65-inch plate corner 0.82 m off the tool axis; radial lens k1 about the image "
         "centre, OpenCV model; truth error over the whole field incl. its corners)", "",
-        "| lens k1 | sequence (33-34 views) | truth error over the FOV (mm) | runs <= 0.02 mm "
+        "| lens k1 | sequence | truth error over the FOV (mm) | runs <= 0.02 mm "
         "| rotation-centre error (mm) |", "|---|---|---|---|---|", *wiz_rows, "",
         "### Rotation centre: least squares with the commanded angles vs circumcentre "
         "(3x3 grid + -a/+a at the centre, mark 14.6 mm off axis; error in mm)", "",

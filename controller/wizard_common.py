@@ -144,5 +144,6 @@ class CameraResult:
                        rotation_centre_mm=s["rotation_centre_mm"],
                        mark_offset_mm=s["mark_offset_mm"], mirrored=s["mirrored"],
                        mm_per_px=s["mm_per_px"], outliers=s["outliers"],
-                       rotation_centre_std_mm=s["rotation_centre_std_mm"])
+                       rotation_centre_std_mm=s["rotation_centre_std_mm"],
+                       radial_k1=s.get("radial_k1"))
         return out
