@@ -35,7 +35,7 @@ import numpy as np
 from calib.geometry import Pose
 from mocks.world_geometry import (IMAGE_H, IMAGE_W, CameraModel, Pose2D,  # noqa: F401
                                    _add_noise, mapping_error_mm, tcp_pose2d)
-from mocks.world_render import DpRenderCache
+from mocks.world_render import DpRenderCache, moved_design
 
 log = logging.getLogger(__name__)
 
@@ -232,7 +232,7 @@ class World:
         self._module_no += 1          # the render cache draws this module's static layers anew
         for name in self.cams:
             bx, by, ba = self.target_corner_image(name)
-            self._films[name] = _moved_design(self.design(name), CornerPose(bx, by, ba),
+            self._films[name] = moved_design(self.design(name), CornerPose(bx, by, ba),
                                               self._lamination_rng, self.s.film_tolerance_px)
 
     def new_batch(self) -> None:
@@ -515,22 +515,3 @@ class World:
             "drip_light_level": self.drip_light_level,
         }
 
-
-def _moved_design(design, blm, rng, tolerance_px: float):
-    """The BLM ``design`` (a DpScene) moved rigidly so its back-plate corner sits at
-    ``blm``; each film keeps its place in the module up to a lamination tolerance of
-    ``tolerance_px`` (uniform, per axis).  Image angles: x right, y down, positive
-    turns +x toward +y."""
-    from mocks.dp_scene import CornerPose
-    a0, a1 = math.radians(design.blm.angle_deg), math.radians(blm.angle_deg)
-    c0, s0, c1, s1 = math.cos(a0), math.sin(a0), math.cos(a1), math.sin(a1)
-    films = []
-    for f in design.films:
-        dx, dy = f.pose.x_px - design.blm.x_px, f.pose.y_px - design.blm.y_px
-        u, v = c0 * dx + s0 * dy, -s0 * dx + c0 * dy       # in the module's frame
-        u += rng.uniform(-tolerance_px, tolerance_px)
-        v += rng.uniform(-tolerance_px, tolerance_px)
-        pose = CornerPose(blm.x_px + c1 * u - s1 * v, blm.y_px + s1 * u + c1 * v,
-                          blm.angle_deg + (f.pose.angle_deg - design.blm.angle_deg))
-        films.append(dataclasses.replace(f, pose=pose))
-    return dataclasses.replace(design, blm=blm, films=films, seed=int(rng.integers(2**31 - 1)))

@@ -1,4 +1,5 @@
-"""Rendering of the DP cameras with the module's static layers cached.
+"""The DP cameras' modules: laid from the product's design, rendered with the module's
+static layers cached.
 
 A DP camera's view is the module at the station (fixture, back plate, films:
 static for the whole cycle) plus, when the robot holds one over it, the plate.
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 
 import numpy as np
 
@@ -131,3 +133,22 @@ class DpRenderCache:
         beneath *= cov
         beneath += st.img
         return camera_model.apply_distortion(_finish(beneath, scene))
+
+
+def moved_design(design, blm, rng, tolerance_px: float):
+    """The BLM ``design`` (a DpScene) moved rigidly so its back-plate corner sits at
+    ``blm``; each film keeps its place in the module up to a lamination tolerance of
+    ``tolerance_px`` (uniform, per axis).  Image angles: x right, y down, positive
+    turns +x toward +y."""
+    a0, a1 = math.radians(design.blm.angle_deg), math.radians(blm.angle_deg)
+    c0, s0, c1, s1 = math.cos(a0), math.sin(a0), math.cos(a1), math.sin(a1)
+    films = []
+    for f in design.films:
+        dx, dy = f.pose.x_px - design.blm.x_px, f.pose.y_px - design.blm.y_px
+        u, v = c0 * dx + s0 * dy, -s0 * dx + c0 * dy       # in the module's frame
+        u += rng.uniform(-tolerance_px, tolerance_px)
+        v += rng.uniform(-tolerance_px, tolerance_px)
+        pose = ds.CornerPose(blm.x_px + c1 * u - s1 * v, blm.y_px + s1 * u + c1 * v,
+                             blm.angle_deg + (f.pose.angle_deg - design.blm.angle_deg))
+        films.append(dataclasses.replace(f, pose=pose))
+    return dataclasses.replace(design, blm=blm, films=films, seed=int(rng.integers(2**31 - 1)))
