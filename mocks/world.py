@@ -454,21 +454,27 @@ class World:
 
     def render(self, cam: str, plate_shift_px=None) -> np.ndarray:
         """Render camera ``cam`` (``dp1``/``dp2``: (H, W) uint8; ``drip``: (H, W, 3) uint8 BGR)."""
+        return self.render_job(cam, plate_shift_px)()
+
+    def render_job(self, cam: str, plate_shift_px=None):
+        """What :meth:`render` draws, as a callable: the scene is fixed now (the caller
+        holds the world's lock), the drawing may run after the lock is released, so two
+        cameras render in parallel."""
         self.grabs += 1
         seed = int(self.rng.integers(2**31 - 1))
         if cam == "drip":
             from mocks.drip_scene import render_drip_scene
-            img = render_drip_scene(self.drip_scene_for(seed))
-            return self.drip_cam.apply_distortion(img)
+            scene, dcam = self.drip_scene_for(seed), self.drip_cam
+            return lambda: dcam.apply_distortion(render_drip_scene(scene))
         if cam not in self.cams:
             raise KeyError(f"no camera {cam!r} in the world (have {', '.join(self.cameras)})")
-        scene = self.dp_scene_for(cam, seed, plate_shift_px)
+        scene, model = self.dp_scene_for(cam, seed, plate_shift_px), self.cams[cam]
+        sigma = self._films[cam].noise_sigma
         if self.s.detection_noise_px > 0:     # the module itself jitters per grab: no cache
             from mocks.dp_scene import render_dp_scene
-            img = self.cams[cam].apply_distortion(render_dp_scene(scene))
-        else:
-            img = self._render_cache.render(cam, self._module_no, scene, self.cams[cam])
-        return _add_noise(img, self._films[cam].noise_sigma, seed)
+            return lambda: _add_noise(model.apply_distortion(render_dp_scene(scene)), sigma, seed)
+        cache, key = self._render_cache, self._module_no
+        return lambda: _add_noise(cache.render(cam, key, scene, model), sigma, seed)
 
     def drip_scene_for(self, seed: int):
         parts = list(self.drip.parts)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import threading
 
 import numpy as np
 
@@ -88,6 +89,8 @@ class DpRenderCache:
 
     def __init__(self):
         self._static: dict = {}
+        self._locks: dict[str, threading.Lock] = {}
+        self._guard = threading.Lock()
 
     def clear(self) -> None:
         self._static.clear()
@@ -100,6 +103,12 @@ class DpRenderCache:
         return hit[1]
 
     def render(self, cam: str, key, scene: ds.DpScene, camera_model) -> np.ndarray:
+        with self._guard:
+            lock = self._locks.setdefault(cam, threading.Lock())
+        with lock:                    # one camera at a time; cameras in parallel
+            return self._render(cam, key, scene, camera_model)
+
+    def _render(self, cam: str, key, scene: ds.DpScene, camera_model) -> np.ndarray:
         if scene.noise_sigma > 0:
             raise ValueError("the cached renderer draws noise-free frames (noise_sigma 0)")
         st = self._get(cam, key, scene)

@@ -173,8 +173,9 @@ class WorldService:
         with self.lock:
             ts = time.time()
             shift = fault["shift_px"] if fault and fault["kind"] == "shift" else None
-            img = self.world.render(cam, shift)
+            job = self.world.render_job(cam, shift)
             k = self.world.grabs
+        img = job()      # outside the lock: the cameras render in parallel
         data = np.ascontiguousarray(img).tobytes()
         status = "complete"
         if fault and fault["kind"] == "corrupt":
