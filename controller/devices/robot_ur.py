@@ -194,11 +194,11 @@ class UrRobot:
         """Release every interface.  Returns within a bounded time even when the link
         is lost: a disconnect that does not return in time is abandoned (its client
         kept alive), and a lock held past every deadline is not waited for."""
-        got = self._lock.acquire(timeout=self.call_timeout_s + self.disconnect_timeout_s)
+        got = self._lock.acquire(timeout=self._lock_wait_s())
         try:
             if not got:
                 log.error("robot %s: lock still held after %.1f s; abandoning the interfaces",
-                          self.name, self.call_timeout_s + self.disconnect_timeout_s)
+                          self.name, self._lock_wait_s())
                 for attr in ("_ctl", "_io", "_rcv", "_dash"):
                     obj = getattr(self, attr)
                     setattr(self, attr, None)
@@ -265,11 +265,16 @@ class UrRobot:
                 self.late_disconnects += 1
                 keep_alive(obj, call)
 
+    def _lock_wait_s(self) -> float:
+        """The longest a lock holder can take: a script re-upload (call deadline + 6 s)
+        or a disconnect round, plus a margin."""
+        return self.call_timeout_s + 6.0 + self.disconnect_timeout_s + 1.0
+
     @contextlib.contextmanager
     def _locked(self, request: str):
-        """The driver lock, waited for at most one call deadline plus a disconnect:
-        every holder is bounded, so failing to get it means something is badly wrong."""
-        if not self._lock.acquire(timeout=self.call_timeout_s + self.disconnect_timeout_s + 1.0):
+        """The driver lock, waited for at most :meth:`_lock_wait_s`: every holder is
+        bounded, so failing to get it means something is badly wrong."""
+        if not self._lock.acquire(timeout=self._lock_wait_s()):
             raise RobotConnectionError("robot driver busy: a previous call is still running "
                                        "past its deadline", device=self.url, request=request)
         try:
@@ -281,8 +286,8 @@ class UrRobot:
         """Run ``fn(ctl)`` on the control interface in a helper thread with a deadline.
 
         Past the deadline the call is abandoned: the control interface is dropped
-        from the driver and kept alive (never destroyed: see :func:`~controller.devices.ur_rtde_calls.keep_alive`),
-        the link is marked lost (status DISCONNECTED until :meth:`open` /
+        from the driver and kept alive (never destroyed: see
+        :func:`~controller.devices.ur_rtde_calls.keep_alive`), the link is marked lost (status DISCONNECTED until :meth:`open` /
         :meth:`reconnect`) and RobotConnectionError is raised.  A RuntimeError
         from ur_rtde is RobotConnectionError too."""
         ctl = self._ctl
@@ -531,6 +536,7 @@ class UrRobot:
                     raise RobotError("the control script stopped during the move",
                                      device=self.url, request="wait_motion")
                 if self._stop_requested or self._at_move_target(r):
+                    self._wait_receiver_settled(r)
                     return
                 # not moving, not there, no stop: on a loaded machine the progress
                 # register can lag a new command; keep waiting until the deadline
@@ -543,6 +549,24 @@ class UrRobot:
                 raise DeviceTimeout(f"move not finished within {timeout_s:.1f} s",
                                     device=self.url, request="wait_motion")
             time.sleep(0.004)
+
+    def _wait_receiver_settled(self, r, timeout_s: float = 0.5, tol_mm: float = 0.01) -> None:
+        """Wait until the receive stream shows the TCP at rest: two successive samples
+        within ``tol_mm``.  The end of a move is seen in the control interface's own
+        stream, which can be a sample ahead of the receiver's: without this a
+        blocking move could return while ``tcp_pose()`` still reads the pose of the
+        sample before the last (up to a mm short at speed)."""
+        deadline = time.monotonic() + timeout_s
+        ts, pose = r.getTimestamp(), np.asarray(r.getActualTCPPose())
+        while time.monotonic() < deadline:
+            time.sleep(0.002)
+            ts2 = r.getTimestamp()
+            if ts2 == ts:
+                continue
+            pose2 = np.asarray(r.getActualTCPPose())
+            if float(np.abs(pose2[:3] - pose[:3]).max()) * 1000.0 <= tol_mm:
+                return
+            ts, pose = ts2, pose2
 
     def _at_move_target(self, r) -> bool:
         """True when the reported pose/joints sit on the last move's target."""
