@@ -118,35 +118,36 @@ def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min
 
 def _block_sums(uxf, uyf, w, h, base, dirs, c, s, sc, ox, oy):
     """Sum over template points of <image gradient direction, rotated template direction>
-    for every pose; positions and directions are rotated by one matrix product each."""
-    P = len(c)
-    A = np.empty((2 * P, 2), np.float32)
-    A[:P, 0] = c * sc
-    A[:P, 1] = -s * sc
-    A[P:, 0] = s * sc
-    A[P:, 1] = c * sc
-    XY = A @ base.T                                   # (2P, K): x rows, then y rows
-    XY[:P] += ox[:, None]
-    XY[P:] += oy[:, None]
-    np.rint(XY, out=XY)
-    X, Y = XY[:P], XY[P:]
+    for every pose (elementwise numpy only: deterministic, whatever the arrays' alignment)."""
+    cs = (c * sc)[:, None]
+    ss = (s * sc)[:, None]
+    bx, by = base[:, 0], base[:, 1]
+    X = cs * bx
+    X -= ss * by
+    X += ox[:, None]
+    Y = ss * bx
+    Y += cs * by
+    Y += oy[:, None]
+    np.rint(X, out=X)
+    np.rint(Y, out=Y)
     # outside the image: the border pixel, whose direction is zero (see gradients)
     np.clip(X, 0, w - 1, out=X)
     np.clip(Y, 0, h - 1, out=Y)
     Y *= w
     Y += X
     idx = Y.astype(np.int32)
-    A[:P, 0] = c
-    A[:P, 1] = -s
-    A[P:, 0] = s
-    A[P:, 1] = c
-    D = A @ dirs.T
     gx = np.take(uxf, idx)
     gy = np.take(uyf, idx)
-    gx *= D[:P]
-    gy *= D[P:]
-    gx += gy
-    return gx.sum(1, dtype=np.float64)
+    # <g, R d> = c (gx dx + gy dy) + s (gy dx - gx dy)
+    dx, dy = dirs[:, 0], dirs[:, 1]
+    t1 = gx * dx
+    t1 += gy * dy
+    t2 = gy * dx
+    t2 -= gx * dy
+    t1 *= c[:, None]
+    t2 *= s[:, None]
+    t1 += t2
+    return t1.sum(1, dtype=np.float64)
 
 
 def grid(center, dxy, dth):
