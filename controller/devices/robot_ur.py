@@ -317,6 +317,13 @@ class UrRobot:
             self._ctl = None
             raise RobotConnectionError(f"cannot start the ur_rtde control script: {exc}",
                                        device=self.url, request="open control") from None
+        # the constructor saw the script running in its own stream; the receive stream
+        # can be a sample behind (status() would still say NOT_READY)
+        deadline = time.monotonic() + 1.0
+        r = self._rcv
+        while r is not None and r.isConnected() and r.getRuntimeState() != 2 and \
+                time.monotonic() < deadline:
+            time.sleep(0.002)
 
     # -- state -------------------------------------------------------------------------
     def _receiver(self):
