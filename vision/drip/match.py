@@ -273,14 +273,15 @@ def hough_votes(edge_xy, edge_bin, table, fg):
 
     Returns
     -------
-    acc (T, F) float32 vote counts; fg_idx (F,) flat indices (y * W + x) of the cells.
+    acc (F, T) float32 vote counts (cell, angle); fg_idx (F,) flat indices (y * W + x) of
+    the cells.
     """
     h, w = fg.shape
     fg_idx = np.flatnonzero(fg)
     T = len(table["angles"])
     F = len(fg_idx)
     if F == 0 or len(edge_xy) == 0:
-        return np.zeros((T, F), np.float32), fg_idx
+        return np.zeros((F, T), np.float32), fg_idx
     # cell index of every origin, on a frame padded by the template's reach so no
     # vote needs a bounds check; -1 = no cell.  Cells are laid out (F, T).
     R = table["reach"]
@@ -301,9 +302,9 @@ def hough_votes(edge_xy, edge_bin, table, fg):
         good = cell >= 0
         parts.append((cell + table["t"][B][None, :])[good])
     if not parts:
-        return np.zeros((T, F), np.float32), fg_idx
+        return np.zeros((F, T), np.float32), fg_idx
     acc = np.bincount(np.concatenate(parts), minlength=T * F).astype(np.float32)
-    return np.ascontiguousarray(acc.reshape(F, T).T), fg_idx
+    return acc.reshape(F, T), fg_idx
 
 
 def peaks(acc: np.ndarray, fg_idx: np.ndarray, shape, angles: np.ndarray, min_votes: float,
@@ -315,11 +316,11 @@ def peaks(acc: np.ndarray, fg_idx: np.ndarray, shape, angles: np.ndarray, min_vo
     angles and interpolated.  For each place the best pose turned by >= 60 deg
     is added too (a part matched backwards can win the vote, never the score).
     """
-    T = acc.shape[0]
+    T = acc.shape[1]
     h, w = shape
     mx = np.zeros((h, w), np.float32)
-    if acc.shape[1]:
-        mx.flat[fg_idx] = acc.max(0)
+    if acc.shape[0]:
+        mx.flat[fg_idx] = acc.max(1)
     mx = cv2.GaussianBlur(mx, (0, 0), 0.8)
     k = 2 * radius + 1
     dil = cv2.dilate(mx, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
@@ -334,7 +335,7 @@ def peaks(acc: np.ndarray, fg_idx: np.ndarray, shape, angles: np.ndarray, min_vo
         nb = [lut[yy * w + xx] for yy in range(max(0, y - 1), min(h, y + 2))
               for xx in range(max(0, x - 1), min(w, x + 2))]
         nb = [c for c in nb if c >= 0]
-        col = acc[:, nb].sum(1) / 3.0 if nb else np.zeros(T, np.float32)
+        col = acc[nb].sum(0) / 3.0 if nb else np.zeros(T, np.float32)
         col = col + 0.5 * np.roll(col, 1) + 0.5 * np.roll(col, -1)
         t = int(np.argmax(col))
         vm, v0, vp = col[(t - 1) % T], col[t], col[(t + 1) % T]
