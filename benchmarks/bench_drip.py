@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import time
 
@@ -63,7 +64,7 @@ def run(n_per_light: int, seed: int):
     res = {}
     for light in LIGHTS:
         conf = {j: dict(tp=0, fp=0, fn=0, tn=0) for j in ("intersection", "paper")}
-        t_loc, t_int, t_pap = [], [], []
+        t_loc, t_int, t_pap, c_loc = [], [], [], []
         n_truth = found = false_det = 0
         missed = {"upper": 0, "lower": 0}
         gerr, aerr = [], []
@@ -71,11 +72,13 @@ def run(n_per_light: int, seed: int):
             sc = random_drip_scene(rng, lighting=light)
             img = render_drip_scene(sc)
             tr = truth(sc)
+            c0 = time.process_time()
             t0 = time.perf_counter()
             matches, flags, pyr = locate_drip(model, img)
             t1 = time.perf_counter()
             li, _, _ = judge_intersection(model, matches) if matches else ([], [], [])
             t2 = time.perf_counter()
+            c_loc.append(time.process_time() - c0)
             lp, _, _ = judge_paper(model, matches, pyr) if matches else ([], [], [])
             t3 = time.perf_counter()
             t_loc.append(t1 - t0)
@@ -103,6 +106,7 @@ def run(n_per_light: int, seed: int):
                            ("lower", "upper"): "fn", ("lower", "lower"): "tn"}[(pred, act)]
                     conf[j][key] += 1
         res[light] = dict(conf=conf, t_loc=np.array(t_loc), t_int=np.array(t_int),
+                          c_loc=np.array(c_loc),
                           t_pap=np.array(t_pap), n_truth=n_truth, found=found,
                           false_det=false_det, missed=missed, gerr=np.array(gerr),
                           aerr=np.array(aerr), n_img=n_per_light)
@@ -117,15 +121,20 @@ def _metrics(c):
     return r, p, f_measure(p, r)
 
 
-def report(res, cmd: str) -> str:
+def report(res, cmd: str, load=None) -> str:
+    ld = (f"; load average (1 min) {load[0]:.1f} at the start, {load[1]:.1f} at the end on "
+          f"{os.cpu_count()} cores: other jobs shared the machine, so FPS and ms are pessimistic"
+          if load else "")
     L = ["## Drip-chamber locator and layer judge (issue 4)", "",
-         f"Machine: {machine_line()} (shared with other jobs while measured).", "",
+         f"Machine: {machine_line()}{ld}.", "",
          f"Command: `{cmd}`", "",
          "Scenes: mocks/drip_scene.py, 2592x1944 BGR, 1-8 parts, random density, bending "
          "ends and chamber bend, scale +-4 %, noise 1.5-4 grey levels.  Template taught "
          "once from a rendered single part.  Both judges see the same located parts "
          "(counts are over parts found; missed parts are listed separately).  FPS = "
-         "1 / mean(locate + judge) in one process.", "",
+         "1 / mean(locate + judge) wall time in one process; \"by CPU time\" uses the "
+         "process's CPU time instead (less sensitive to other jobs on the machine, "
+         "though still slowed by them).", "",
          "### Table 2 layout (rows: actual layer; columns: predicted)", "",
          "| lighting | actual | ours: upper | ours: lower | paper: upper | paper: lower |",
          "|---|---|---|---|---|---|"]
@@ -141,6 +150,8 @@ def report(res, cmd: str) -> str:
         L.append(f"| | precision | {pi * 100:.2f} % | | {pp * 100:.2f} % | |")
         L.append(f"| | F-measure (alpha 0.8) | {fi * 100:.2f} % | | {fp_ * 100:.2f} % | |")
         L.append(f"| | FPS | {fps_i:.1f} | | {fps_p:.1f} | |")
+        L.append(f"| | FPS by CPU time (locate + ours) | {1.0 / float(np.mean(r['c_loc'])):.1f} "
+                 "| | | |")
     L += ["", "### Location", "",
           "| lighting | images | parts | found (20 px, 10 deg) | missed upper / lower | "
           "false detections | grasp err median / p95 (px) | angle err median / p95 (deg) | "
@@ -171,8 +182,9 @@ def main(argv=None) -> int:
     n = args.n or (30 if args.quick else 300)
     cmd = ".venv/bin/python -m benchmarks.bench_drip" + (" --quick" if args.quick else "") + \
         (f" --n {args.n}" if args.n else "") + (f" --seed {args.seed}" if args.seed != 2024 else "")
+    load0 = os.getloadavg()[0]
     res = run(n, args.seed)
-    md = report(res, cmd)
+    md = report(res, cmd, (load0, os.getloadavg()[0]))
     print(md)
     if not args.no_write:
         write_section("drip", md)
