@@ -25,12 +25,13 @@ Lost links (docs/RELIABILITY.md, bug 3)
 ----------------------------------------
 A ur_rtde control call made into a link that has gone silent never returns:
 ``moveL`` waits for the control script's acknowledgement, its receive thread
-gives up after 2.5 s, tries to reconnect inside the call and then waits
-forever.  So (a) before each move the RTDE receive stream must have advanced
-(a new controller timestamp within ``stream_fresh_s``), otherwise
-:class:`RobotConnectionError` and nothing is sent; (b) every control-interface
-call and every ``disconnect`` runs in a helper thread with a deadline
-(``call_timeout_s``); past it the call is *abandoned*: the client object is
+gives up after 2.5 s, its reconnect fails, and the call did not return in
+150 s (measured, ur-rtde 1.6.5).  So (a) before each move the RTDE receive
+stream must have advanced (a new controller timestamp within
+``stream_fresh_s``), otherwise :class:`RobotConnectionError` and nothing is
+sent; (b) every control-interface call runs in a helper thread with a deadline
+(``call_timeout_s``; disconnects: ``disconnect_timeout_s``, all four at once);
+past it the call is *abandoned*: the client object is
 dropped from the driver but kept alive for the life of the process (ur_rtde
 1.6.5 aborts the process when a client is destroyed after its socket died),
 the driver reports DISCONNECTED and raises RobotConnectionError (fault 3);
