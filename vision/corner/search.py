@@ -462,9 +462,9 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
     else:
         cands = cands[:n_candidates]
     refined = []
-    for (x, y, a, _) in cands:
+    for (x, y, a, f) in cands:
         step = step_L
-        score, roi = 0.0, None
+        score, roi = f, None  # the coarse score stands when level 1 is the coarsest (L = 1)
         for lev in range(L - 1, 0, -1):
             step = math.degrees(1.0 / max(r0 / 2 ** lev, 1.0))
             x, y = 2 * x + 0.5, 2 * y + 0.5
