@@ -198,6 +198,60 @@ def run_external():
     return errs, das, ms
 
 
+def run_external_corner():
+    """A real rectangular corner: the top-left corner of one bright window of the lead frame
+    (fastest_image_pattern_matching/Src6.jpg, cropped to one window), taught with the default
+    (two straight arms, hybrid score) and found in 20 known rigid warps of the crop."""
+    img = cv2.imread(str(EXTERNAL / "fastest_image_pattern_matching" / "Src6.jpg"), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        return None
+    img = img[450:850, 700:1150]
+    ref = (210.5, 169.5)
+    sh, su = corner_rois(ref, 0.0, arm_px=70, image_shape=img.shape)
+    model = teach_corner(img, ref, sh, su)
+    rng = np.random.default_rng(3)
+    errs, das, ms, scores = [], [], [], []
+    for _ in range(20):
+        a = float(rng.uniform(-10, 10))
+        tx, ty = rng.uniform(-40, 40, 2)
+        M = cv2.getRotationMatrix2D(ref, -a, 1.0)
+        M[:, 2] += (tx, ty)
+        warped = cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_CUBIC,
+                                borderMode=cv2.BORDER_REPLICATE)
+        gx, gy = M @ np.array([ref[0], ref[1], 1.0])
+        t0 = time.perf_counter()
+        m = find_corner(model, warped, min_score=0)
+        ms.append((time.perf_counter() - t0) * 1000)
+        errs.append(math.hypot(m.x - gx, m.y - gy))
+        das.append(abs(m.angle_deg - a))
+        scores.append(m.score)
+    return errs, das, ms, scores, model.arm_axes() is not None
+
+
+def _external_md(ext, ext2):
+    lines = []
+    if ext is not None:
+        e, a, ms = ext
+        lines += ["### Real image: shape_based_matching/case1 train.png warped by 20 known "
+                  "rigid transforms (+-10 deg, +-40 px), shape score", "",
+                  f"mean error {np.mean(e):.3f} px, max {np.max(e):.3f} px, median angle error "
+                  f"{np.median(a):.4f} deg, median {np.median(ms):.0f} ms (600x473)"]
+    if ext2 is not None:
+        e, a, ms, sc, arms = ext2
+        e = np.array(e)
+        ok = e <= RIGHT_PX
+        lines += ["", "### Real rectangular corner: lead frame (fastest_image_pattern_matching/Src6.jpg), "
+                  "top-left corner of one bright window (450x400 crop), hybrid with the defaults, "
+                  "20 known rigid warps (+-10 deg, +-40 px)", "",
+                  f"taught as two straight arms: {'yes' if arms else 'no'}; found (within 30 px) "
+                  f"{int(ok.sum())}/20, mean error {np.mean(e[ok]):.3f} px, max {np.max(e[ok]):.3f} px, "
+                  f"median angle error {np.median(np.array(a)[ok]):.4f} deg, lowest score "
+                  f"{np.min(sc):.2f}, median {np.median(ms):.0f} ms (450x400).  A warp of the "
+                  "training image shows consistency under rotation and interpolation, not the "
+                  "teaching bias (the same texture moves with the edge)."]
+    return lines
+
+
 def run_timing(n=12, seed=5):
     """Median/p95 ms of the hybrid find for +-10 deg and 360 deg, and peak RSS (MB)."""
     import resource
@@ -258,7 +312,7 @@ def _plots(results, example):
                     cv2.resize(crop, (360, 280), interpolation=cv2.INTER_AREA), [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
-def _report(results, ext, cmd, n_pos, n_neg):
+def _report(results, ext, ext2, cmd, n_pos, n_neg):
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     lines = [f"Machine: {machine_line()}; load average at the end {load:.1f} "
              "(the machine was shared with other jobs: timings are inflated)", "", f"Command: `{cmd}`", "",
@@ -287,14 +341,26 @@ def _report(results, ext, cmd, n_pos, n_neg):
         lines.append("")
     lines.append("(F1@default uses min score "
                  f"{DEFAULT_MIN_SCORE} for the hybrid and 0.70 for the peers.)")
-    if ext is not None:
-        e, a, ms = ext
-        lines += ["", "### Real image: shape_based_matching/case1 train.png warped by 20 known "
-                  "rigid transforms (+-10 deg, +-40 px), shape score", "",
-                  f"mean error {np.mean(e):.3f} px, max {np.max(e):.3f} px, median angle error "
-                  f"{np.median(a):.4f} deg, median {np.median(ms):.0f} ms (600x473)"]
+    lines += [""] + _external_md(ext, ext2)
     lines += ["", "![P/R/F1](img/corner_prf.png)", "", "![detections](img/corner_detections.png)"]
     return "\n".join(lines)
+
+
+def _external_only() -> int:
+    """Replace the real-image subsections of the existing corner section (DP part kept)."""
+    from benchmarks.report import BENCH_MD
+    text = BENCH_MD.read_text()
+    begin, end = "<!-- BEGIN corner -->", "<!-- END corner -->"
+    sec = text[text.index(begin) + len(begin):text.index(end)].strip("\n")
+    head = sec[:sec.index("### Real image")] if "### Real image" in sec else sec[:sec.index("![P/R/F1]")]
+    tail = sec[sec.index("![P/R/F1]"):]
+    ext_md = "\n".join(_external_md(run_external(), run_external_corner()))
+    note = ("(real-image parts re-run separately: "
+            "`.venv/bin/python -m benchmarks.bench_corner --external-only`, "
+            f"{time.strftime('%Y-%m-%d %H:%M')})")
+    write_section("corner", head + ext_md + "\n\n" + note + "\n\n" + tail)
+    print(ext_md)
+    return 0
 
 
 def main(argv=None) -> int:
@@ -305,7 +371,11 @@ def main(argv=None) -> int:
     ap.add_argument("--negatives", type=int, default=None, help="negatives per difficulty (default 40)")
     ap.add_argument("--timing-only", action="store_true",
                     help="only the speed/memory section (run it on a quiet machine)")
+    ap.add_argument("--external-only", action="store_true",
+                    help="re-run only the real-image parts and replace them in the corner section")
     args = ap.parse_args(argv)
+    if args.external_only:
+        return _external_only()
     if args.timing_only:
         t, rss, n = run_timing()
         load = os.getloadavg()[0]
@@ -331,9 +401,9 @@ def main(argv=None) -> int:
         + (f" --positives {args.positives}" if args.positives else "") \
         + (f" --negatives {args.negatives}" if args.negatives else "")
     results, example, _ = run_dp(n_pos, n_neg, not args.no_linemod)
-    ext = run_external()
+    ext, ext2 = run_external(), run_external_corner()
     _plots(results, example)
-    md = _report(results, ext, cmd, n_pos, n_neg)
+    md = _report(results, ext, ext2, cmd, n_pos, n_neg)
     write_section("corner", "## Corner matcher (issue 3)\n\n" + md)
     print(md)
     return 0
