@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import re
 import statistics
 import sys
 import tempfile
@@ -25,6 +26,8 @@ import time
 from benchmarks.report import machine_line, write_section
 from controller.cell.runner import CellRun, percentile
 from controller.config import load_config
+
+NOTE_START = "Vision = "      # the closing note of the section starts here
 
 TARGETS = {"true_median_mm": 0.05, "true_p95_mm": 0.1, "angle_median_deg": 0.005,
            "iter_median": 2, "iter_max": 5, "vision_ms": 250.0, "overhead_ms": 50.0,
@@ -190,7 +193,7 @@ def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
             md.append("NG/fault messages seen: " + "; ".join(drip["ng_messages"]) + "\n")
     elif "drip" in errors:
         md.append(f"Drip: not measured - {errors['drip']}\n")
-    md.append("Vision = matching both cameras (in parallel, first match start to last "
+    md.append(NOTE_START + "matching both cameras (in parallel, first match start to last "
               "match end) and choosing the pose; the grab (image acquisition, here the "
               "simulated camera rendering the frame in the world process) is apart.  "
               "Overhead = cycle time (CYCLE_REQ seen to DONE written) minus robot motion "
@@ -210,11 +213,22 @@ def _keep_previous(md: str, heading: str) -> str:
         return md
     sec = text.split("<!-- BEGIN cell -->", 1)[1].split("<!-- END cell -->", 1)[0]
     old = sec[sec.index(heading):]
-    old = old[:old.index("Overhead = ")] if "Overhead = " in old else old
-    prev_cmd = sec.split("Command: `", 1)[1].split("`", 1)[0] if "Command: `" in sec else "?"
-    old = old.replace(heading, f"{heading} (kept from the previous run: `{prev_cmd}`)", 1)
-    head, _, tail = md.partition("Overhead = ")
-    return head + old + "Overhead = " + tail
+    for end in (NOTE_START, "Overhead = "):      # the closing note (older runs: "Overhead")
+        if end in old:
+            old = old[:old.index(end)]
+            break
+    kept = re.findall(r" \(kept from the previous run: `[^`]*`\)", old)
+    if kept:                 # kept before: the last note names the run that measured it
+        note = kept[-1]
+    else:
+        prev_cmd = sec.split("Command: `", 1)[1].split("`", 1)[0] if "Command: `" in sec else "?"
+        note = f" (kept from the previous run: `{prev_cmd}`)"
+    # one kept note only, right after the heading
+    while re.search(r" \(kept from the previous run: `[^`]*`\)", old):
+        old = re.sub(r" \(kept from the previous run: `[^`]*`\)", "", old, count=1)
+    old = old.replace(heading, heading + note, 1)
+    head, _, tail = md.partition(NOTE_START)
+    return head + old + NOTE_START + tail
 
 
 def main(argv=None) -> int:
