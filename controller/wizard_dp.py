@@ -85,25 +85,27 @@ class DpSteps:
         return self._teach(cam, "plate", img, guess_plate_corner(img, self.target_img[cam]))
 
     def find(self, cam: str, img: np.ndarray, model, range_deg: float, near_px=None,
-             radius_px: float | None = None):
-        """The mark in ``img`` (angle +-``range_deg`` about the taught one); with
+             radius_px: float | None = None, centre_deg: float = 0.0):
+        """The mark in ``img``, turned ``centre_deg`` +- ``range_deg`` from the taught
+        template (image angle: x right, y down, positive turns +x toward +y); with
         ``near_px`` only within ``radius_px`` of it (a window; a match further off is
         None).  Returns a CornerMatch in full-image pixels, or None."""
         from vision.corner import find_corner
+        angles = (centre_deg - range_deg, centre_deg + range_deg)
         if near_px is None:
-            return find_corner(model, img, angle_range_deg=(-range_deg, range_deg),
-                               min_score=self.s.min_score)
+            return find_corner(model, img, angle_range_deg=angles, min_score=self.s.min_score)
         r = float(self.s.search_radius_px if radius_px is None else radius_px)
         u, v = float(near_px[0]), float(near_px[1])
         bx0, by0, bx1, by1 = model.bbox
-        m = 10.0 + model.radius_px * math.sin(math.radians(min(abs(range_deg), 90.0)))
+        m = 10.0 + model.radius_px * math.sin(math.radians(min(abs(range_deg) + abs(centre_deg),
+                                                               90.0)))
         h, w = img.shape[:2]
         x0, y0 = max(0, int(u - r + bx0 - m)), max(0, int(v - r + by0 - m))
         x1, y1 = min(w, int(u + r + bx1 + m) + 1), min(h, int(v + r + by1 + m) + 1)
         if x1 - x0 < bx1 - bx0 or y1 - y0 < by1 - by0:
             return None
         hit = find_corner(model, np.ascontiguousarray(img[y0:y1, x0:x1]),
-                          angle_range_deg=(-range_deg, range_deg), min_score=self.s.min_score)
+                          angle_range_deg=angles, min_score=self.s.min_score)
         if hit is None:
             return None
         hit = replace(hit, x=hit.x + x0, y=hit.y + y0)
@@ -189,6 +191,8 @@ class DpSteps:
         s, res = self.s, CameraResult(cam)
         insp, px0, img0 = self._first_view(cam, self._inspection_pose())
         J = self._probe(cam, insp, px0, img0)
+        # a base rotation by +a shows as sign(det J) * a in the image (mirrored or not)
+        self._img_sign = 1.0 if np.linalg.det(J) > 0 else -1.0
         px_per_mm = math.sqrt(abs(np.linalg.det(J)))
         fixture_px = self._fixture_grid_px(cam, guess_target_corner(self.target_img[cam]),
                                            px_per_mm)
@@ -307,25 +311,26 @@ class DpSteps:
         """Visit ``plan`` [(pose, angle_deg, kind, expected_px)]; the matcher works on
         each image while the robot moves to the next pose."""
         out: list[View] = []
-        rng = max([abs(a) for _, a, _, _ in plan] + [0.0]) + 3.0
+        sign = getattr(self, "_img_sign", 1.0)
         pending = None
 
         def detect(p):
-            img, reported, kind, near, i = p
-            m = self.find(cam, img, model, rng, near, radius_px)
+            img, reported, kind, near, i, a = p
+            # the commanded turn is known: search +-3 deg about it, not the whole range
+            m = self.find(cam, img, model, 3.0, near, radius_px, centre_deg=sign * a)
             if m is None:
                 res.missed += 1
                 log.warning("%s: mark not found at view %d (%s)", cam, i, kind)
                 return
             out.append(View((m.x, m.y), reported, kind, m.score))
 
-        for i, (pose, _a, kind, near) in enumerate(plan):
+        for i, (pose, a, kind, near) in enumerate(plan):
             self.p.progress(f"{cam} {label}", i, len(plan))
             self.start_move(pose)
             if pending is not None:
                 detect(pending)
             reported = self.finish_move()
-            pending = (self.grab(cam), reported, kind, near, i)
+            pending = (self.grab(cam), reported, kind, near, i, float(a))
         if pending is not None:
             detect(pending)
         self.p.progress(f"{cam} {label}", len(plan), len(plan))
@@ -358,7 +363,8 @@ class DpSteps:
             reported = self.move(pose)
             ang = planar_angle_deg(reported, centre)
             pred = fit.predict_mark_base((reported.x_mm, reported.y_mm), ang)
-            m = self.find(cam, self.grab(cam), model, abs(a) + 3.0, fit.base_to_pixel(pred)[0])
+            m = self.find(cam, self.grab(cam), model, 3.0, fit.base_to_pixel(pred)[0],
+                          centre_deg=getattr(self, "_img_sign", 1.0) * ang)
             if m is None:
                 res.verify_mm.append(float("inf"))
                 continue
