@@ -23,10 +23,14 @@ Two judges, both per overlapping pair:
     (ratio ~0.8-1).  Whichever part has its edges diffused in the overlap is
     the lower one; when only one part has edges there, that one decides both.
     Being a ratio of each part to itself, it does not depend on the lighting
-    level or the part's own contrast.  A second check catches a part covered
-    by something that was not matched (a part mostly outside the frame, a
-    bent tube end): a cluster of its own edge points diffused to below
-    ``self_ratio`` of its median makes it "lower".
+    level or the part's own contrast.  When both parts stay sharp (median
+    ratio >= ``sharp_ratio``, almost no diffused points) on a small shared area,
+    neither is under the other: their fitted outlines merely touch.  A second
+    check catches a part covered by something that was not matched (a part
+    mostly outside the frame, a bent tube end): a cluster of its own edge points,
+    away from every matched neighbour, diffused to below ``self_ratio`` of its
+    median makes it "lower".  Edge strength at the frame border is unknown, not
+    zero.
 """
 
 from __future__ import annotations
