@@ -56,3 +56,28 @@ def test_simulated_speeds_apply_only_when_the_cell_is_simulated():
     assert real.angles_deg == (25.0, -25.0) and real.grid_n == 3
     cfg["calibration"]["sim_speed_mm_s"] = 0.0
     assert WizardSettings.from_config(cfg, simulated=True).speed_mm_s == 200.0
+
+
+def test_windowed_search_takes_the_mark_near_where_it_is_expected_not_a_stronger_corner():
+    import numpy as np
+
+    from controller.wizard_dp import DpSteps
+    from vision.corner import corner_rois, teach_corner
+    rng = np.random.default_rng(7)
+    img = np.full((420, 640), 40, np.uint8)
+    img[120:, 110:300] = 120                   # the mark: a corner at (110, 120), interior +x +y
+    img[260:, 420:] = 230                      # a stronger corner at (420, 260) elsewhere
+    img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+    shape, surf = corner_rois((110.0, 120.0), 0.0, arm_px=90.0, image_shape=img.shape)
+    model = teach_corner(img, (110.0, 120.0), shape, surf)
+
+    class _Steps(DpSteps):
+        s = WizardSettings(min_score=0.3)
+
+    w = _Steps()
+    near = w.find("dp1", img, model, 3.0, (112.0, 118.0))
+    assert near is not None and abs(near.x - 110) < 1.0 and abs(near.y - 120) < 1.0
+    other = w.find("dp1", img, model, 3.0, (423.0, 262.0))
+    assert other is not None and abs(other.x - 420) < 1.0 and abs(other.y - 260) < 1.0
+    # the global search takes the stronger corner: what the window is for
+    assert abs(w.find("dp1", img, model, 3.0).x - 420) < 1.0
