@@ -45,7 +45,8 @@ def register(subparsers) -> None:
     p.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     p.add_argument("--product", default=None, help="product key (default dp.product_default)")
     p.add_argument("--reteach", action="store_true", help="teach the corner templates again")
-    p.add_argument("--grid", type=int, default=None, metavar="N", help="grid points per axis")
+    p.add_argument("--grid", type=int, default=None, metavar="N",
+                   help="grid columns over the field of view (rows by the image aspect)")
     p.add_argument("--span", type=float, default=None, metavar="MM",
                    help="largest width of the teaching region outside the module corner, mm")
     p.add_argument("--seed", type=int, default=0, help="simulated cell: world seed")
