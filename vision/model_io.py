@@ -109,7 +109,7 @@ def save_corner_model(path, model) -> None:
               "surface_rect": model.surface_rect}
     meta = {k: getattr(model, k) for k in (
         "surface_std", "surface_gz", "surface_m", "polarity", "lambda_", "tau_score", "tau_grad",
-        "min_contrast", "smooth_sigma")}
+        "min_contrast", "smooth_sigma", "noise_sigma", "surface_texture")}
     meta["reference_xy"] = [float(v) for v in model.reference_xy]
     meta["train_shape"] = [int(v) for v in model.train_shape]
     save_model(path, "corner", arrays, meta)
@@ -128,6 +128,9 @@ def load_corner_model(path):
                            lambda_=float(meta["lambda_"]), tau_score=float(meta["tau_score"]),
                            tau_grad=float(meta["tau_grad"]), min_contrast=float(meta["min_contrast"]),
                            smooth_sigma=float(meta["smooth_sigma"]),
-                           reference_xy=tuple(meta["reference_xy"]), train_shape=tuple(meta["train_shape"]))
+                           reference_xy=tuple(meta["reference_xy"]), train_shape=tuple(meta["train_shape"]),
+                           # files of the first release lack these: -1 = unknown (taught std used as is)
+                           noise_sigma=float(meta.get("noise_sigma", -1.0)),
+                           surface_texture=float(meta.get("surface_texture", -1.0)))
     except (KeyError, TypeError, ValueError) as exc:
         raise ModelError(f"{path}: corner model is incomplete ({exc})") from None

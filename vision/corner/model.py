@@ -54,6 +54,12 @@ class CornerModel:
         The corner in the training image (for information).
     train_shape : tuple of int
         (H, W) of the training image.
+    noise_sigma : float
+        Sensor noise of the training image (gray levels; -1 = unknown, e.g. an older file).
+    surface_texture : float
+        The taught surface's own std once the training noise is taken out (gray levels;
+        -1 = unknown): at find time the reference std is this combined with the image's
+        own noise, so a noisier camera image does not make the plate look textured.
     """
 
     points_xy: np.ndarray
@@ -70,6 +76,8 @@ class CornerModel:
     smooth_sigma: float = 1.0
     reference_xy: tuple = (0.0, 0.0)
     train_shape: tuple = (0, 0)
+    noise_sigma: float = -1.0
+    surface_texture: float = -1.0
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
@@ -380,6 +388,8 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
     m_top = int(min(len(pts), max(1, (patch.size // 2))))
     std, top = surf.patch_stats(patch, m_top)
     std_t = max(std, noise_floor)
+    noise_t = surf.estimate_noise(gray)
+    texture_t = math.sqrt(max(std * std - (surf.NOISE_GAIN * noise_t) ** 2, 0.0))
     # the floor of g_z: the taught top-m gradient magnitudes of a noise_floor-noisy surface
     gz_min = 2.5 * noise_floor * surf_gain() * tau_grad / math.sqrt(1 - tau_grad ** 2)
     gz = surf.solve_gz(top, tau_grad, gz_min)
@@ -388,7 +398,8 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
                         surface_std=float(std_t), surface_gz=float(gz), surface_m=m_top,
                         polarity=polarity, lambda_=float(lambda_), tau_score=float(tau_score),
                         tau_grad=float(tau_grad), min_contrast=float(min_contrast),
-                        smooth_sigma=float(smooth_sigma), reference_xy=(cx, cy), train_shape=(h, w))
+                        smooth_sigma=float(smooth_sigma), reference_xy=(cx, cy), train_shape=(h, w),
+                        noise_sigma=float(noise_t), surface_texture=float(texture_t))
     if straight_edges:
         from vision.corner.teach_edges import straighten
         straighten(model, gray)

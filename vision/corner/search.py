@@ -39,6 +39,7 @@ log = logging.getLogger(__name__)
 DEFAULT_MIN_SCORE = 0.7   # the documented default operating point (docs/CORNER_MATCHER.md)
 N_CANDIDATES = 8
 SUBPIX_RANGE = 3.0
+MIN_REF_STD = 0.5  # gray: the surface reference std never below (uint8 quantisation, 0.29)
 COARSE_POINTS = 80  # template points used at the coarsest level (evenly thinned)  # px searched along each template normal in the sub-pixel fit
 
 
@@ -346,8 +347,14 @@ def _subpixel(model, roi, x, y, a_deg, polarity, sign, iters=3, n_max=400):
 
 
 # -- surface -----------------------------------------------------------------------------
-def surface_at(model: CornerModel, gray: np.ndarray, x: float, y: float, angle_deg: float):
-    """(S, T_global, T_local) of the model's surface ROI placed at a pose (full resolution)."""
+def surface_at(model: CornerModel, gray: np.ndarray, x: float, y: float, angle_deg: float,
+               noise_sigma: float | None = None):
+    """(S, T_global, T_local) of the model's surface ROI placed at a pose (full resolution).
+
+    The reference std is the taught surface's own texture combined with this image's
+    sensor noise (``noise_sigma``, gray levels; estimated from ``gray`` when None), at
+    least :data:`MIN_REF_STD`; g_z is scaled with it.  Models without the taught noise
+    (older files) use the taught std as it is."""
     sx0, sy0, sx1, sy1 = (float(v) for v in model.surface_rect)
     w, h = int(round(sx1 - sx0)), int(round(sy1 - sy0))
     R = _rot(math.radians(angle_deg)).astype(np.float64)
@@ -363,8 +370,12 @@ def surface_at(model: CornerModel, gray: np.ndarray, x: float, y: float, angle_d
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         inside = float(ones.mean())
     std, top = surf.patch_stats(patch, model.surface_m)
-    s, tg, tl = surf.surface_score(std, top, model.surface_std, model.surface_gz,
-                                   model.tau_score, model.tau_grad)
+    std_ref, gz = model.surface_std, model.surface_gz
+    if model.noise_sigma >= 0 and model.surface_texture >= 0:
+        sn = surf.estimate_noise(gray) if noise_sigma is None else float(noise_sigma)
+        std_ref = max(math.hypot(model.surface_texture, surf.NOISE_GAIN * sn), MIN_REF_STD)
+        gz = model.surface_gz * std_ref / model.surface_std
+    s, tg, tl = surf.surface_score(std, top, std_ref, gz, model.tau_score, model.tau_grad)
     return s * inside, tg, tl
 
 
@@ -442,6 +453,7 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
     L = (model.auto_levels(gray.shape, min_radius_px=20.0 if full else 40.0)
          if num_levels is None else max(0, int(num_levels)))
     pyr = _pyramid(gray, L)
+    sn = surf.estimate_noise(gray) if lam < 1 else 0.0  # the image's sensor noise, once
     r0 = model.radius_px
     need_shape = 0.0 if lam <= 0 else max(0.0, (min_score - (1.0 - lam)) / lam)
 
@@ -455,7 +467,7 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
         ranked = []
         for (x, y, a, f) in cands:
             xf, yf = _from_level(x, L), _from_level(y, L)
-            ranked.append((lam * max(f, 0.0) + (1 - lam) * surface_at(model, gray, xf, yf, a)[0],
+            ranked.append((lam * max(f, 0.0) + (1 - lam) * surface_at(model, gray, xf, yf, a, sn)[0],
                            x, y, a, f))
         ranked.sort(key=lambda r: -r[0])
         cands = [(x, y, a, f) for _, x, y, a, f in ranked[:n_candidates]]
@@ -472,7 +484,7 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
                                                 win=3 if lev == L - 1 else 2)
         # x, y are now at level min(L, 1)
         x0f, y0f = (_from_level(x, 1), _from_level(y, 1)) if L > 0 else (x, y)
-        s, tg, tl = surface_at(model, gray, x0f, y0f, a) if lam < 1 else (0.0, 0.0, 0.0)
+        s, tg, tl = surface_at(model, gray, x0f, y0f, a, sn) if lam < 1 else (0.0, 0.0, 0.0)
         refined.append([lam * max(score, 0.0) + (1 - lam) * s, x0f, y0f, a, step])
     refined.sort(key=lambda r: -r[0])
 
@@ -496,7 +508,7 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
         F = float(roi.scores(pts, dirs, np.array([x], np.float32), np.array([y], np.float32),
                              [a], polarity, seg=_seg_matrix(model, pts, 0))[0, 0])
         F = max(F, 0.0)
-        s, tg, tl = surface_at(model, gray, x, y, a) if lam < 1 else (0.0, 0.0, 0.0)
+        s, tg, tl = surface_at(model, gray, x, y, a, sn) if lam < 1 else (0.0, 0.0, 0.0)
         U = lam * F + (1 - lam) * s
         a_n = (a + 180.0) % 360.0 - 180.0
         m = CornerMatch(x, y, a_n, float(np.clip(U, 0, 1)), F, s, tg, tl)

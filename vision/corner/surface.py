@@ -34,6 +34,26 @@ import cv2
 import numpy as np
 
 SURFACE_SIGMA = 1.0  # Gaussian before the surface statistics (as for the shape gradients)
+NOISE_GAIN = 1.0 / (2.0 * math.sqrt(math.pi) * SURFACE_SIGMA)  # std of white noise after it
+_IMMERKAER = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
+
+
+def estimate_noise(gray: np.ndarray, n_side: int = 8, block_px: int = 48) -> float:
+    """Sensor noise sigma (gray levels) of an image: Immerkaer's operator (the product of
+    the second differences in x and y, blind to edges and to textures that vary along one
+    direction only), mean |response| * sqrt(pi/2) / 6 in n_side x n_side blocks spread over
+    the image, median over the blocks (saturated and strongly textured blocks fall out)."""
+    h, w = gray.shape
+    bs = int(min(block_px, h // 3, w // 3))
+    if bs < 8:
+        return 0.0
+    vals = []
+    for yy in np.linspace(0, h - bs, n_side).astype(int):
+        for xx in np.linspace(0, w - bs, n_side).astype(int):
+            b = gray[yy:yy + bs, xx:xx + bs].astype(np.float32)
+            r = cv2.filter2D(b, -1, _IMMERKAER)[1:-1, 1:-1]
+            vals.append(float(np.mean(np.abs(r))))
+    return float(np.median(vals)) * math.sqrt(math.pi / 2.0) / 6.0
 
 
 @functools.lru_cache(maxsize=8)
