@@ -135,3 +135,21 @@ def test_several_matches_respect_max_overlap_and_greediness_keeps_the_best(taugh
     safe = find_corner(model, img, min_score=0.5, greediness=0.0)
     greedy = find_corner(model, img, min_score=0.5, greediness=1.0)
     assert math.hypot(safe.x - greedy.x, safe.y - greedy.y) < 0.05
+
+
+def test_sensor_noise_estimate_ignores_edges_and_one_directional_texture():
+    rng = np.random.default_rng(7)
+    yy, xx = np.mgrid[0:600, 0:800].astype(np.float32)
+    scene = 120 + 40 * (xx > 400) + 15 * np.cos(2 * np.pi * xx / 9.0)  # a step and prism lines
+    img = np.clip(scene + rng.normal(0, 3.0, scene.shape), 0, 255).round().astype(np.uint8)
+    assert surf.estimate_noise(img) == pytest.approx(3.0, rel=0.08)
+
+
+def test_surface_std_is_taken_about_the_best_plane():
+    yy, xx = np.mgrid[0:80, 0:100].astype(np.float32)
+    ramp = 100 + 0.3 * xx - 0.2 * yy  # vignetting / shading: illumination, not texture
+    std, _ = surf.patch_stats(ramp, 50)
+    assert std < 0.05
+    rng = np.random.default_rng(7)
+    std_tex, _ = surf.patch_stats(ramp + rng.normal(0, 4.0, ramp.shape).astype(np.float32), 50)
+    assert std_tex > 0.5
