@@ -33,13 +33,13 @@ from controller.errors import ImageError
 from vision.corner import surface as surf
 from vision.corner.image import gradients, to_gray
 from vision.corner.model import POLARITIES, CornerModel
+from vision.corner.surface import surface_at
 
 log = logging.getLogger(__name__)
 
 DEFAULT_MIN_SCORE = 0.7   # the documented default operating point (docs/CORNER_MATCHER.md)
 N_CANDIDATES = 8
 SUBPIX_RANGE = 3.0
-MIN_REF_STD = 0.5  # gray: the surface reference std never below (uint8 quantisation, 0.29)
 COARSE_POINTS = 80  # template points used at the coarsest level (evenly thinned)  # px searched along each template normal in the sub-pixel fit
 
 
@@ -344,39 +344,6 @@ def _subpixel(model, roi, x, y, a_deg, polarity, sign, iters=3, n_max=400):
         if abs(sol[0]) + abs(sol[1]) < 1e-3 and abs(sol[2]) < 1e-5:
             break
     return cx, cy, math.degrees(a)
-
-
-# -- surface -----------------------------------------------------------------------------
-def surface_at(model: CornerModel, gray: np.ndarray, x: float, y: float, angle_deg: float,
-               noise_sigma: float | None = None):
-    """(S, T_global, T_local) of the model's surface ROI placed at a pose (full resolution).
-
-    The reference std is the taught surface's own texture combined with this image's
-    sensor noise (``noise_sigma``, gray levels; estimated from ``gray`` when None), at
-    least :data:`MIN_REF_STD`; g_z is scaled with it.  Models without the taught noise
-    (older files) use the taught std as it is."""
-    sx0, sy0, sx1, sy1 = (float(v) for v in model.surface_rect)
-    w, h = int(round(sx1 - sx0)), int(round(sy1 - sy0))
-    R = _rot(math.radians(angle_deg)).astype(np.float64)
-    t = np.array([x, y]) + R @ np.array([sx0, sy0])
-    M = np.hstack([R, t[:, None]])
-    patch = cv2.warpAffine(gray, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                           borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    corners = (R @ np.array([[0, w, w, 0], [0, 0, h, h]], float)) + t[:, None]
-    H, W = gray.shape
-    inside = 1.0
-    if corners.min() < 0 or corners[0].max() > W - 1 or corners[1].max() > H - 1:
-        ones = cv2.warpAffine(np.ones_like(gray), M, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        inside = float(ones.mean())
-    std, top = surf.patch_stats(patch, model.surface_m)
-    std_ref, gz = model.surface_std, model.surface_gz
-    if model.noise_sigma >= 0 and model.surface_texture >= 0:
-        sn = surf.estimate_noise(gray) if noise_sigma is None else float(noise_sigma)
-        std_ref = max(math.hypot(model.surface_texture, surf.NOISE_GAIN * sn), MIN_REF_STD)
-        gz = model.surface_gz * std_ref / model.surface_std
-    s, tg, tl = surf.surface_score(std, top, std_ref, gz, model.tau_score, model.tau_grad)
-    return s * inside, tg, tl
 
 
 # -- public ---------------------------------------------------------------------------------

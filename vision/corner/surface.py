@@ -148,3 +148,39 @@ def surface_score(std: float, top_mag2: np.ndarray, std_t: float, gz: float,
     tl_rough = t_local(np.array([taught_mag2 * rough_factor ** 2]), gz)
     s = 0.5 * (_rescale(tg, tau_score, tg_rough) + _rescale(tl, tau_grad, tl_rough))
     return s, tg, tl
+
+
+MIN_REF_STD = 0.5  # gray: the surface reference std never below (uint8 quantisation, 0.29)
+
+
+def surface_at(model, gray: np.ndarray, x: float, y: float, angle_deg: float,
+               noise_sigma: float | None = None):
+    """(S, T_global, T_local) of the model's surface ROI placed at a pose (full resolution).
+
+    The reference std is the taught surface's own texture combined with this image's
+    sensor noise (``noise_sigma``, gray levels; estimated from ``gray`` when None), at
+    least :data:`MIN_REF_STD`; g_z is scaled with it.  Models without the taught noise
+    (older files) use the taught std as it is."""
+    sx0, sy0, sx1, sy1 = (float(v) for v in model.surface_rect)
+    w, h = int(round(sx1 - sx0)), int(round(sy1 - sy0))
+    c, s_ = math.cos(math.radians(angle_deg)), math.sin(math.radians(angle_deg))
+    R = np.array([[c, -s_], [s_, c]], np.float32).astype(np.float64)  # as the search's rotations
+    t = np.array([x, y]) + R @ np.array([sx0, sy0])
+    M = np.hstack([R, t[:, None]])
+    patch = cv2.warpAffine(gray, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    corners = (R @ np.array([[0, w, w, 0], [0, 0, h, h]], float)) + t[:, None]
+    H, W = gray.shape
+    inside = 1.0
+    if corners.min() < 0 or corners[0].max() > W - 1 or corners[1].max() > H - 1:
+        ones = cv2.warpAffine(np.ones_like(gray), M, (w, h), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        inside = float(ones.mean())
+    std, top = patch_stats(patch, model.surface_m)
+    std_ref, gz = model.surface_std, model.surface_gz
+    if model.noise_sigma >= 0 and model.surface_texture >= 0:
+        sn = estimate_noise(gray) if noise_sigma is None else float(noise_sigma)
+        std_ref = max(math.hypot(model.surface_texture, NOISE_GAIN * sn), MIN_REF_STD)
+        gz = model.surface_gz * std_ref / model.surface_std
+    s, tg, tl = surface_score(std, top, std_ref, gz, model.tau_score, model.tau_grad)
+    return s * inside, tg, tl
