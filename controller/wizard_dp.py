@@ -232,9 +232,8 @@ class DpSteps:
         views += self._run_views(cam, model, self._rotation_plan(views, fit1), "rotations", res)
         res.views = views
         res.fit = self._fit(views, centre, fit_planar_mapping, views_from_poses)
-        span = float(np.ptp(np.array([[v.pose.x_mm, v.pose.y_mm] for v in views
-                                      if v.kind == "grid"]), axis=0).min())
-        self._verify(cam, model, res, span)
+        self._verify(cam, model, res, np.array([[v.pose.x_mm, v.pose.y_mm] for v in views
+                                                if v.kind == "grid"]))
         self._verdict(res)
         return res
 
@@ -351,12 +350,16 @@ class DpSteps:
                                   image_size_wh=(w, h),
                                   radial_prior_k1=self.s.radial_prior_k1 or None)
 
-    def _verify(self, cam, model, res, span) -> None:
+    def _verify(self, cam, model, res, grid_tcp_mm: np.ndarray) -> None:
+        """Fresh random poses inside the grid (the middle 60 % of its TCP span about its
+        centre, +-3 deg about the mark): predicted mark position vs observed."""
         from calib.planar import planar_angle_deg
         fit, centre = res.fit, res.ref_pose
+        mid = grid_tcp_mm.mean(axis=0) - np.array([centre.x_mm, centre.y_mm])
+        half = 0.3 * np.ptp(grid_tcp_mm, axis=0)
         for i in range(self.s.verify_poses):
             self.p.progress(f"{cam} verify", i, self.s.verify_poses)
-            dx, dy = self.rng.uniform(-0.4, 0.4, 2) * span
+            dx, dy = mid + self.rng.uniform(-1.0, 1.0, 2) * half
             a = float(self.rng.uniform(-3.0, 3.0))
             mark = fit.predict_mark_base((centre.x_mm, centre.y_mm), 0.0)
             pose = rotate_about_base_z(centre, math.radians(a), mark, dx, dy)
