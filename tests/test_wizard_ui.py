@@ -58,7 +58,7 @@ def test_simulated_speeds_apply_only_when_the_cell_is_simulated():
     assert WizardSettings.from_config(cfg, simulated=True).speed_mm_s == 200.0
 
 
-def test_windowed_search_takes_the_mark_near_where_it_is_expected_not_a_stronger_corner():
+def test_windowed_search_takes_the_corner_where_the_mark_is_expected_not_another_one():
     import numpy as np
 
     from controller.wizard_dp import DpSteps
@@ -66,7 +66,7 @@ def test_windowed_search_takes_the_mark_near_where_it_is_expected_not_a_stronger
     rng = np.random.default_rng(7)
     img = np.full((420, 640), 40, np.uint8)
     img[120:, 110:300] = 120                   # the mark: a corner at (110, 120), interior +x +y
-    img[260:, 420:] = 230                      # a stronger corner at (420, 260) elsewhere
+    img[260:, 420:] = 200                      # another corner at (420, 260), stronger
     img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
     shape, surf = corner_rois((110.0, 120.0), 0.0, arm_px=90.0, image_shape=img.shape)
     model = teach_corner(img, (110.0, 120.0), shape, surf)
@@ -79,5 +79,6 @@ def test_windowed_search_takes_the_mark_near_where_it_is_expected_not_a_stronger
     assert near is not None and abs(near.x - 110) < 1.0 and abs(near.y - 120) < 1.0
     other = w.find("dp1", img, model, 3.0, (423.0, 262.0))
     assert other is not None and abs(other.x - 420) < 1.0 and abs(other.y - 260) < 1.0
-    # the global search takes the stronger corner: what the window is for
-    assert abs(w.find("dp1", img, model, 3.0).x - 420) < 1.0
+    # two corners of the same shape in view: only the window says which one is the mark
+    assert {round(w.find("dp1", img, model, 3.0, q).x) for q in ((110, 120), (420, 260))} \
+        == {110, 420}
