@@ -224,6 +224,12 @@ def test_link_drop_raises_connection_error_and_reconnect_recovers(mode):
             target = shifted(robot.tcp_pose(), dz=-30.0)
             with emu.control() as c:
                 c.drop_link(600.0, mode)     # down until restore_link(): no race with a clock
+                if mode == "silent":
+                    # before ur_rtde notices: an output whose readback never comes is the
+                    # link (fault 3), not a slow output
+                    with pytest.raises(RobotConnectionError) as exc:
+                        robot.set_digital_out(1, True)
+                    assert exc.value.fault_code == 3
                 # ur_rtde notices a silent link after its 2.5 s read deadline
                 wait_until(lambda: robot.status().state is RobotState.DISCONNECTED, 20.0,
                            "reported disconnected")

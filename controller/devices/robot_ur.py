@@ -625,8 +625,16 @@ class UrRobot:
         if not ok:
             raise RobotConnectionError(f"setting DO{pin} failed (RTDE IO link)", device=self.url)
         deadline = time.monotonic() + confirm_timeout_s
+        r = self._receiver()
+        ts_sent = r.getTimestamp()
         while self.get_digital_out(pin) != bool(value):
             if time.monotonic() > deadline:
+                if r.getTimestamp() == ts_sent:
+                    # not one RTDE sample since the write: the link, not the output
+                    self._link_lost = f"no RTDE sample for {confirm_timeout_s:g} s"
+                    raise RobotConnectionError(
+                        f"robot link silent while setting DO{pin} (no RTDE sample for "
+                        f"{confirm_timeout_s:g} s)", device=self.url, request=f"DO{pin}")
                 raise DeviceTimeout(f"DO{pin} did not read back {bool(value)} within "
                                     f"{confirm_timeout_s:g} s", device=self.url)
             time.sleep(0.004)
