@@ -277,8 +277,11 @@ class SimCell:
         hangs the drip part and points at it); returns the wizard's summary (see
         docs/WIZARD.md) and writes the calibration file and missing models."""
         from controller.wizard import Prompter, Wizard
+        from controller.wizard_common import WizardSettings
         if self.cfg is None:
             raise CellError("the simulated cell is not running (call start())")
+        if settings is None:   # this is the simulated cell: its sim_* speeds apply
+            settings = WizardSettings.from_config(self.cfg, simulated=True)
         wiz = Wizard(self.cfg, Prompter(auto=True, stream=stream), cameras=cameras,
                      output=output, settings=settings, product=product)
         wiz.operator = SimOperator(self)
