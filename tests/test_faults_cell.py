@@ -33,12 +33,18 @@ class Cell:
         self.sim, self.session = sim, session
         self.ctl = sim.robot_control()
         self.q: queue.Queue = queue.Queue()
+        self.delivered = 0          # cycle reports the cell has handed over so far
+
+    def on_cycle(self, report) -> None:
+        self.delivered += 1
+        self.q.put(report)
 
     @property
     def controller(self):
         return self.session.controller
 
     def next_report(self, timeout_s: float = 40.0):
+        self.sim.plc.paused = False      # let a PLC held by idle(hold_plc=True) go on
         try:
             return self.q.get(timeout=timeout_s)
         except queue.Empty:
@@ -73,10 +79,22 @@ class Cell:
         ev = self.ctl.events()
         return ev[ev.index(last) + 1:] if last in ev else ev
 
-    def idle(self, timeout_s: float = 20.0) -> None:
-        """Wait until the cell is between cycles and clear the report queue."""
+    def idle(self, timeout_s: float = 20.0, hold_plc: bool = False) -> None:
+        """Wait until the cell is between cycles and clear the report queue.
+
+        ``hold_plc=True`` keeps the PLC emulator from requesting the next cycle until
+        :meth:`next_report`, and waits until the cell has reported every cycle the PLC
+        requested: a one-shot injection armed then lands in the very next cycle, and the
+        queue holds no report of an earlier one.
+        """
+        plc = self.sim.plc
+        if hold_plc:
+            plc.paused = True
         deadline = time.monotonic() + timeout_s
-        while self.controller.state not in ("Idle", "Complete") and time.monotonic() < deadline:
+        while time.monotonic() < deadline:
+            between = self.controller.state in (("Idle",) if hold_plc else ("Idle", "Complete"))
+            if between and (not hold_plc or self.delivered >= plc.cycles_requested):
+                break
             time.sleep(0.02)
         self.drain()
 
@@ -94,7 +112,7 @@ def cell(tmp_path_factory):
         commission(sim, sim.cfg, dp=False, drip=True)
         session = CellSession(sim.cfg)
         c = Cell(sim, session)
-        session.on_cycle = c.q.put
+        session.on_cycle = c.on_cycle
         session.start()
         try:
             first = c.next_report(60.0)
@@ -218,7 +236,7 @@ def test_cycle_timeout_mid_move_is_fault_6_stops_the_robot_then_next_cycle_runs(
 @pytest.mark.parametrize("kind", ["unknown-recipe", "unknown-product", "req-while-busy",
                                   "ack-without-done", "wrong-seq"])
 def test_plc_handshake_violation_is_fault_8_then_next_cycle_runs(cell, kind):
-    cell.idle()
+    cell.idle(hold_plc=True)
     cell.sim.plc.inject_nonsense(kind)
     rep = cell.next_report()
     assert (rep.result, rep.fault_code) == ("fault", 8), (kind, rep.message)

@@ -127,7 +127,7 @@ def test_standalone_emulator_prints_one_ready_line_and_exits_on_sigterm():
         info = json.loads(p.stdout.readline())
         assert info["ready"] and info["url"] == f"ur://{host}" and info["control_port"] == 30099
         p.send_signal(signal.SIGTERM)
-        assert p.wait(5.0) == 0
+        assert p.wait(20.0) == 0   # a clean exit, not a timing: generous under load
     finally:
         if p.poll() is None:
             p.kill()
