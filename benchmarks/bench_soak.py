@@ -54,6 +54,7 @@ import time
 from pathlib import Path
 
 from benchmarks.report import machine_line, write_section
+from controller.memory import limit_malloc_arenas
 
 DEFAULT_NAMES = ("pstop", "estop", "robot-drop", "plc-heartbeat", "plc-drop", "camera-timeout",
                  "camera-corrupt", "calib-damage")
@@ -287,6 +288,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR, stream=sys.stderr)
+    arenas = limit_malloc_arenas()     # as `cellctl` does at start (controller/memory.py)
+    print(f"malloc arenas: {arenas or 'glibc default'}", file=sys.stderr, flush=True)
     names = tuple(n for n in args.names.split(",") if n)
     cmd = "python -m benchmarks.bench_soak " + " ".join(argv if argv is not None else sys.argv[1:])
     def report(f):

@@ -24,6 +24,7 @@ from controller.cell.machine import build_machine
 from controller.cell.plc_io import PlcInput, PlcOutput
 from controller.cell.runtime import CycleCancelled, CycleOutcome, Worker
 from controller.errors import CellError, HandshakeError
+from controller.memory import trim_heap
 
 log = logging.getLogger(__name__)
 
@@ -429,6 +430,7 @@ class CellController(JobsMixin):
                 self.on_cycle(c)
             except Exception:  # a reporting callback must not stop the cell
                 log.exception("on_cycle callback failed")
+        trim_heap()   # the cycle's frames are freed: hand their pages back (controller/memory.py)
 
     def _fault_from(self, err: BaseException, where: str) -> None:
         if isinstance(err, CycleCancelled):

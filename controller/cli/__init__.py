@@ -15,6 +15,7 @@ import logging
 import sys
 
 from controller.errors import CellError
+from controller.memory import limit_malloc_arenas
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_logging(args.log_level or ("DEBUG" if args.debug else "WARNING"))
+    limit_malloc_arenas()
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_ERROR
