@@ -172,6 +172,22 @@ def run_dp(n_pos, n_neg, use_linemod, seed=2024):
     return results, example, model
 
 
+def known_warps(img, ref, n: int = 20, seed: int = 3):
+    """Yield ``(warped, angle_deg, x, y)``: ``img`` turned by a random angle in +-10 deg about
+    ``ref`` and shifted +-40 px, with where ``ref`` lands (x right, y down, positive angle
+    turns +x toward +y)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        a = float(rng.uniform(-10, 10))
+        tx, ty = rng.uniform(-40, 40, 2)
+        M = cv2.getRotationMatrix2D(ref, -a, 1.0)
+        M[:, 2] += (tx, ty)
+        warped = cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_CUBIC,
+                                borderMode=cv2.BORDER_REPLICATE)
+        gx, gy = M @ np.array([ref[0], ref[1], 1.0])
+        yield warped, a, float(gx), float(gy)
+
+
 def run_external():
     """case1 train.png warped by known rotations/translations, matched with shape alone."""
     img = cv2.imread(str(EXTERNAL / "shape_based_matching" / "case1" / "train.png"), 0)
@@ -180,16 +196,8 @@ def run_external():
     ref = (263.0, 244.0)
     model = teach_corner(img, ref, (118, 106, 410, 382), (150, 30, 250, 90), lambda_=1.0,
                          polarity="use_polarity")
-    rng = np.random.default_rng(3)
     errs, das, ms = [], [], []
-    for _ in range(20):
-        a = float(rng.uniform(-10, 10))
-        tx, ty = rng.uniform(-40, 40, 2)
-        M = cv2.getRotationMatrix2D(ref, -a, 1.0)
-        M[:, 2] += (tx, ty)
-        warped = cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_CUBIC,
-                                borderMode=cv2.BORDER_REPLICATE)
-        gx, gy = M @ np.array([ref[0], ref[1], 1.0])
+    for warped, a, gx, gy in known_warps(img, ref):
         t0 = time.perf_counter()
         m = find_corner(model, warped, min_score=0, lambda_=1.0)
         ms.append((time.perf_counter() - t0) * 1000)
@@ -209,16 +217,8 @@ def run_external_corner():
     ref = (210.5, 169.5)
     sh, su = corner_rois(ref, 0.0, arm_px=70, image_shape=img.shape)
     model = teach_corner(img, ref, sh, su)
-    rng = np.random.default_rng(3)
     errs, das, ms, scores = [], [], [], []
-    for _ in range(20):
-        a = float(rng.uniform(-10, 10))
-        tx, ty = rng.uniform(-40, 40, 2)
-        M = cv2.getRotationMatrix2D(ref, -a, 1.0)
-        M[:, 2] += (tx, ty)
-        warped = cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_CUBIC,
-                                borderMode=cv2.BORDER_REPLICATE)
-        gx, gy = M @ np.array([ref[0], ref[1], 1.0])
+    for warped, a, gx, gy in known_warps(img, ref):
         t0 = time.perf_counter()
         m = find_corner(model, warped, min_score=0)
         ms.append((time.perf_counter() - t0) * 1000)
