@@ -10,7 +10,7 @@ their real protocols) runs ``--cycles`` cycles of the cell in this process
 the injection plan ``NAME@p=P/len(names)`` for every fault name, i.e. about
 ``P`` of the cycles get one fault (the plan of ``cellctl run --inject``).
 The calibration and the models are made from the world's truth
-(:mod:`benchmarks.sim_commission`) so the soak measures the controller, not
+(:mod:`mocks.sim_commission`) so the soak measures the controller, not
 the wizard.
 
 It prints and writes (``docs/BENCHMARKS.md``, section ``soak``):
@@ -84,7 +84,7 @@ def log_rows(db: Path) -> list[dict]:
 def soak(cycles: int, p_total: float, names, seed: int, recipe: str, max_s: float | None,
          warmup: int, progress=print, on_figures=lambda f: None, time_scale: float = 4.0,
          fault_delay_s: float = 0.4) -> dict:
-    from benchmarks.sim_commission import commission_config, write_config
+    from mocks.sim_commission import commission_config, write_config
     from controller.cell.inject import InjectionPlan, Injection
     from controller.cell.runner import CellRun
     from controller.config import load_config, resolve_path

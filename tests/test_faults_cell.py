@@ -19,7 +19,7 @@ import time
 
 import pytest
 
-from benchmarks.sim_commission import commission, write_config
+from mocks.sim_commission import commission, write_config
 from controller.config import load_config
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]

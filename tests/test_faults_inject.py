@@ -7,7 +7,7 @@ faulted cycle must report the fault code of issue 7 (or end OK for the faults
 that are survived), the PLC emulator's FAULT_RESET must clear it, and the
 following cycle must run and end OK.  The drip recipe is used (fast and
 deterministic in the simulated cell); the calibration and the models come
-from the world's truth (:mod:`benchmarks.sim_commission`), so the wizard is
+from the world's truth (:mod:`mocks.sim_commission`), so the wizard is
 not part of what is tested here.
 """
 
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.sim_commission import commission_config, write_config
+from mocks.sim_commission import commission_config, write_config
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(360)]
 

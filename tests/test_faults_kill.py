@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.sim_commission import commission, write_config
+from mocks.sim_commission import commission, write_config
 from controller.config import load_config, resolve_path
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]

@@ -15,7 +15,7 @@ import socket
 
 import pytest
 
-from benchmarks.sim_commission import commission, write_config
+from mocks.sim_commission import commission, write_config
 from controller.config import load_config
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(150)]

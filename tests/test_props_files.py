@@ -104,7 +104,7 @@ _KEYS = [("cell", "cycle_timeout_s"), ("plc", "url"), ("plc", "poll_ms"), ("robo
                        st.sampled_from(["true", "[1, 2]", "[]", '["a"]', "{a = 1}", "nan",
                                         "-inf", "[1.0, 2.0, 3.0, 4.0]"])))
 def test_wrong_value_for_a_key_is_refused_naming_file_and_key(tmp_path, key, value):
-    from benchmarks.sim_commission import config_text
+    from mocks.sim_commission import config_text
     from controller.config import load_config
     section, name = key
     text = config_text({})

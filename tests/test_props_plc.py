@@ -24,7 +24,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymodbus.client import ModbusTcpClient
 
-from benchmarks.sim_commission import commission, write_config
+from mocks.sim_commission import commission, write_config
 from controller import plc_map as pm
 from controller.config import load_config
 from controller.devices.registry import parse_url

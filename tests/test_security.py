@@ -213,7 +213,7 @@ def test_unknown_recipe_or_product_from_the_plc_opens_no_file(served_cell, recip
 
 
 def _config_with_secret(tmp_path) -> Path:
-    from benchmarks.sim_commission import write_config
+    from mocks.sim_commission import write_config
     return write_config(tmp_path / "cell.toml", tmp_path / "data",
                         {"plc": {"password": SECRET}}, fast=False)
 
