@@ -148,6 +148,9 @@ SCHEMA: dict[str, Any] = {
         "candidates": Field("int", 3, min=1, max=10,
                             doc="matches kept per camera; the combination that fits the "
                                 "product geometry best is taken"),
+        "match_workers": Field("int", 2, min=0, max=16,
+                               doc="worker processes matching the corner cameras at once "
+                                   "(0: in the cell process, one camera after the other)"),
         "search_radius_mm": Field("float", 8.0, min=0.5, max=1000,
                                   doc="corner search window (+- around where it is expected) "
                                       "for the target and for the plate after a correction"),

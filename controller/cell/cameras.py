@@ -61,16 +61,25 @@ class CameraSet:
         raise CameraError(f"no good frame after {retries + 1} attempts: {last}", device=name)
 
     def grab_and(self, names, func: Callable[[str, Frame], object], token=None) -> dict:
-        """Grab each camera and run ``func(name, frame)`` on it, cameras in parallel.
+        """Grab every camera, then run ``func(name, frame)`` on each; both phases in parallel.
 
-        Returns ``{name: (frame, func result)}``; the first exception is raised.
+        All frames are acquired first (as a triggered pair: the images show the same
+        robot pose) and only then processed, so the processing of one camera never
+        competes with the acquisition of the other, and its time is the vision time
+        alone.  Returns ``{name: (frame, func result)}``; the first exception is raised
+        (after every task has finished).
         """
-        def one(n):
-            f = self.grab(n, token)
-            return f, func(n, f)
+        names = list(names)
+        frames = self._each(names, lambda n: self.grab(n, token))
+        if token is not None:
+            token.check()
+        results = self._each(names, lambda n: func(n, frames[n]))
+        return {n: (frames[n], results[n]) for n in names}
+
+    def _each(self, names, work) -> dict:
         if len(names) == 1:
-            return {names[0]: one(names[0])}
-        futs = {n: self._pool.submit(one, n) for n in names}
+            return {names[0]: work(names[0])}
+        futs = {n: self._pool.submit(work, n) for n in names}
         out, first_exc = {}, None
         for n, fut in futs.items():
             try:

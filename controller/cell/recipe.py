@@ -82,6 +82,12 @@ class Recipe:
         returns what is not ready yet (a cycle of that recipe will then fault)."""
         return []
 
+    def warm_up(self, cfg: dict) -> None:
+        """Start, in the background, what the first cycle would otherwise wait for."""
+
+    def close(self) -> None:
+        """Release what the recipe holds between cycles (worker processes); idempotent."""
+
     # -- the run ------------------------------------------------------------------------------
     def run(self, ctx: CycleContext) -> CycleOutcome:
         self.machine.set_state(self.STEPS[0])

@@ -27,12 +27,14 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+import threading
 import time
 from dataclasses import replace
 
 import numpy as np
 
 from controller.cell import alignment as al
+from controller.cell.match_pool import MatchPool
 from controller.cell.models import ModelCache
 from controller.cell.motion import pose_from_config, pose_with_z
 from controller.cell.recipe import CycleContext, Recipe
@@ -67,6 +69,26 @@ class DpRecipe(Recipe):
     def __init__(self, models: ModelCache | None = None):
         super().__init__()
         self.models = models or ModelCache()
+        self._pool: MatchPool | None = None
+
+    def matcher(self, cfg: dict) -> MatchPool:
+        """The corner-match workers (started on first use, see :mod:`match_pool`)."""
+        n = int(cfg["dp"]["match_workers"])
+        if self._pool is None or self._pool.workers != n:
+            if self._pool is not None:
+                self._pool.close()
+            self._pool = MatchPool(n)
+        return self._pool
+
+    def warm_up(self, cfg: dict) -> None:
+        """Start the corner-match workers in a background thread (about a second each)."""
+        pool = self.matcher(cfg)
+        if pool.workers:
+            threading.Thread(target=pool.warm_up, daemon=True, name="dp-match-warm-up").start()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.close()
 
     # -- products ----------------------------------------------------------------------------
     def product_key(self, cfg: dict, product: int) -> str:
@@ -131,8 +153,8 @@ class DpRecipe(Recipe):
         required (the pose comes from the corner positions; see :meth:`do_locate_plate`);
         ``ctx.state["spread_ok"]`` says whether it held.
         """
-        from vision.corner import find_corners
         dp, pc = ctx.cfg["dp"], self._product(ctx)
+        pool = self.matcher(ctx.cfg)
         cams = list(pc["cameras"])
         a = float(dp["search_angle_deg"])
         # the target is its back plate's corner: located on that outline alone (the films'
@@ -156,11 +178,11 @@ class DpRecipe(Recipe):
             x0, y0, x1, y1 = self._window(ctx, name, models[name], exp, radius_mm, img.shape)
             if x1 - x0 < 16 or y1 - y0 < 16:
                 return []
-            t_match, c_match = time.perf_counter(), time.thread_time()
-            ms = find_corners(models[name], np.ascontiguousarray(img[y0:y1, x0:x1]),
-                              angle_range_deg=(-a, a), min_score=float(dp["min_score"]),
-                              max_matches=k, lambda_=lam)
-            match_t[name] = (t_match, time.perf_counter(), time.thread_time() - c_match)
+            t_match = time.perf_counter()
+            ms, cpu_s = pool.find_corners(models[name], np.ascontiguousarray(img[y0:y1, x0:x1]),
+                                          angle_range_deg=(-a, a), min_score=float(dp["min_score"]),
+                                          max_matches=k, lambda_=lam)
+            match_t[name] = (t_match, time.perf_counter(), cpu_s)
             return [replace(m, x=m.x + x0, y=m.y + y0) for m in ms]
 
         match_t: dict[str, tuple[float, float, float]] = {}
@@ -208,8 +230,8 @@ class DpRecipe(Recipe):
         ex.setdefault("vision_ms_per_locate", []).append(round(vis_ms, 2))
         ex.setdefault("grab_ms_per_locate", []).append(round(grab_ms, 2))
         ex.setdefault("locate_ms", []).append(round((t2 - t0) * 1e3, 2))
-        # CPU time of the slower camera's match (its thread): what the wall time would be
-        # with a core per camera and nothing else running
+        # CPU time of the slower camera's match (in its worker): what the wall time would
+        # be with a core per camera and nothing else running
         ex.setdefault("vision_cpu_ms_per_locate", []).append(
             round(max([v[2] for v in match_t.values()] or [0.0]) * 1e3, 2))
         for cam, (m, (x_mm, y_mm)) in zip(cams, combo):

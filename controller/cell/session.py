@@ -78,13 +78,15 @@ class CellSession:
 
     def _start(self) -> None:
         cfg = self.cfg
-        recipes = self.recipes or build_recipes(cfg)
+        recipes = self._recipes = self.recipes or build_recipes(cfg)
         self.problems = []
         if self.prepare:
             for r in recipes.values():
                 self.problems += r.prepare(cfg)
             for msg in self.problems:
                 log.warning("not ready: %s", msg)
+            for r in recipes.values():
+                r.warm_up(cfg)
         r = cfg["robot"]
         self.robot = self._open("robot", r["url"], "robot",
                                 workspace_min_mm=r["workspace_min_mm"],
@@ -124,6 +126,8 @@ class CellSession:
     def close(self) -> None:
         if self.controller is not None:
             self.controller.stop()
+        for r in (getattr(self, "_recipes", None) or {}).values():
+            r.close()
         if self.cameras is not None:
             self.cameras.close()
         for dev in reversed(self.devices):

@@ -1,0 +1,158 @@
+"""Corner matches in worker processes, so the two DP cameras are matched at once.
+
+Why processes: the corner matcher (:func:`vision.corner.find_corners`) spends a
+large share of its time in Python between numpy calls, so two threads of one
+process hold each other up on the interpreter lock.  Measured on the 2-core
+development machine with a 700x700 window per camera (docs/CONTROLLER.md,
+"Vision time"): one thread after the other 105 ms, two threads 147 ms, two
+worker processes about 55 ms.  Each worker runs OpenCV single-threaded (a
+worker per camera already fills the cores).
+
+``MatchPool(0)`` matches in the calling thread (no processes): for tools and
+machines with one core.  A worker that dies or does not answer is a
+:class:`~controller.errors.VisionError` naming what happened; the pool is
+started afresh on the next call, so one crash costs one cycle, not the cell.
+
+A model is pickled once per object in this process and sent with every job
+(about 27 KB); each worker keeps the models it has seen by their digest, so its
+per-model caches (pyramid point sets, segment axes) survive between jobs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import multiprocessing
+import pickle
+import threading
+import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from concurrent.futures.process import BrokenProcessPool
+
+from controller.errors import VisionError
+
+log = logging.getLogger(__name__)
+
+JOB_TIMEOUT_S = 20.0
+
+# -- in the worker ------------------------------------------------------------------------------
+_MODELS: dict[str, object] = {}
+_MODELS_MAX = 16
+
+
+def _init_worker() -> None:
+    import cv2
+    cv2.setNumThreads(1)
+
+
+def _worker_find(digest: str, blob: bytes, image, kwargs: dict):
+    """Run in a worker: -> (matches, thread CPU seconds)."""
+    from vision.corner import find_corners
+    c0 = time.thread_time()
+    model = _MODELS.get(digest)
+    if model is None:
+        if len(_MODELS) >= _MODELS_MAX:
+            _MODELS.clear()
+        model = _MODELS[digest] = pickle.loads(blob)
+    out = find_corners(model, image, **kwargs)
+    return out, time.thread_time() - c0
+
+
+def _noop() -> int:
+    return 0
+
+
+# -- in the cell --------------------------------------------------------------------------------
+class MatchPool:
+    """``find_corners`` run in ``workers`` processes (0: in the calling thread).
+
+    Thread-safe: the DP recipe calls :meth:`find_corners` from one thread per camera.
+    """
+
+    def __init__(self, workers: int = 2, job_timeout_s: float = JOB_TIMEOUT_S):
+        if int(workers) < 0:
+            raise ValueError(f"workers must be >= 0, got {workers}")
+        self.workers = int(workers)
+        self.job_timeout_s = float(job_timeout_s)
+        self._lock = threading.Lock()
+        self._pool: ProcessPoolExecutor | None = None
+        self._blobs: dict[int, tuple[object, str, bytes]] = {}
+
+    def _executor(self) -> ProcessPoolExecutor:
+        with self._lock:
+            if self._pool is None:
+                # spawn: the cell process has threads (PLC, robot, heartbeat); fork would copy
+                # their locks in whatever state they are
+                self._pool = ProcessPoolExecutor(
+                    max_workers=self.workers, initializer=_init_worker,
+                    mp_context=multiprocessing.get_context("spawn"))
+            return self._pool
+
+    def warm_up(self) -> None:
+        """Start the workers now (each imports numpy and OpenCV, about a second)."""
+        if not self.workers:
+            return
+        try:
+            pool = self._executor()
+            for f in [pool.submit(_noop) for _ in range(self.workers)]:
+                f.result(timeout=60.0)
+        except (RuntimeError, BrokenProcessPool, FutureTimeout) as exc:
+            # closed meanwhile, or the workers would not start: the first locate says so
+            log.debug("corner-match workers not warmed up: %s", exc)
+
+    def _blob(self, model) -> tuple[str, bytes]:
+        hit = self._blobs.get(id(model))
+        if hit is None or hit[0] is not model:
+            blob = pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL)
+            hit = (model, hashlib.blake2b(blob, digest_size=16).hexdigest(), blob)
+            if len(self._blobs) >= _MODELS_MAX:
+                self._blobs.clear()
+            self._blobs[id(model)] = hit
+        return hit[1], hit[2]
+
+    def find_corners(self, model, image, **kwargs):
+        """:func:`vision.corner.find_corners` -> (matches, CPU seconds of the match).
+
+        Raises what the matcher raises (e.g. ImageError), or VisionError when a worker
+        dies or does not answer within ``job_timeout_s``.
+        """
+        if not self.workers:
+            from vision.corner import find_corners
+            c0 = time.thread_time()
+            return find_corners(model, image, **kwargs), time.thread_time() - c0
+        digest, blob = self._blob(model)
+        try:
+            fut = self._executor().submit(_worker_find, digest, blob, image, kwargs)
+            return fut.result(timeout=self.job_timeout_s)
+        except BrokenProcessPool as exc:
+            self._discard()
+            raise VisionError(f"a corner-match worker process died ({exc}); the workers "
+                              f"are restarted for the next locate") from None
+        except FutureTimeout:
+            self._discard()
+            raise VisionError(f"a corner-match worker gave no answer in "
+                              f"{self.job_timeout_s:.0f} s; the workers are restarted "
+                              f"for the next locate") from None
+
+    def _discard(self) -> None:
+        with self._lock:
+            pool, self._pool = self._pool, None
+        if pool is not None:
+            _shutdown(pool)
+
+    def close(self) -> None:
+        """Stop the workers (idempotent; a later call starts them again)."""
+        self._discard()
+        self._blobs.clear()
+
+
+def _shutdown(pool: ProcessPoolExecutor) -> None:
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:          # a hung worker would keep shutdown waiting for ever
+        p.join(timeout=2.0)
+        if p.is_alive():
+            log.warning("corner-match worker %s did not stop; killing it", p.pid)
+            p.kill()
+            p.join(timeout=2.0)

@@ -1,0 +1,86 @@
+"""Corner matches in worker processes (controller.cell.match_pool): same answers as in the
+cell process, and a dead or hung worker is a clear VisionError the next call recovers from."""
+
+from __future__ import annotations
+
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from controller.cell.match_pool import MatchPool
+from controller.errors import ImageError, VisionError
+from mocks.dp_scene import CornerPose, DpScene, FilmLayer, render_dp_scene
+from vision.corner import corner_rois, teach_corner
+
+
+def _scene(plate, seed):
+    return DpScene(blm=CornerPose(300, 240, 0.0),
+                   films=[FilmLayer(CornerPose(330, 260, 0.0), "speckle", 150, 24.0, 3.0, 1.0)],
+                   plate=plate, plate_gray=172.0, noise_sigma=2.0, width=800, height=600,
+                   seed=seed)
+
+
+@pytest.fixture(scope="module")
+def taught():
+    sc = _scene(CornerPose(500.3, 380.6, 0.4), 3)
+    img = render_dp_scene(sc)
+    p = sc.plate
+    rois = corner_rois((p.x_px, p.y_px), p.angle_deg, image_shape=img.shape)
+    return teach_corner(img, (p.x_px, p.y_px), *rois)
+
+
+KW = dict(angle_range_deg=(-5.0, 5.0), min_score=0.5, max_matches=2)
+
+
+def _workers(pool):
+    return list(pool._executor()._processes.values())
+
+
+def test_workers_find_what_the_cell_process_finds(taught):
+    img = render_dp_scene(_scene(CornerPose(512.7, 371.2, 1.5), 11))
+    here, cpu_here = MatchPool(0).find_corners(taught, img, **KW)
+    pool = MatchPool(2)
+    try:
+        pool.warm_up()
+        there, cpu_there = pool.find_corners(taught, img, **KW)
+        again, _ = pool.find_corners(taught, img, **KW)     # the worker's cached model
+    finally:
+        pool.close()
+    assert here and here == there == again
+    assert abs(here[0].x - 512.7) < 0.3 and abs(here[0].y - 371.2) < 0.3
+    assert cpu_here > 0 and cpu_there > 0
+    with pytest.raises(ImageError):                          # the matcher's own errors
+        MatchPool(0).find_corners(taught, np.zeros((20, 20), np.uint8), **KW)
+
+
+def test_a_dead_worker_is_a_vision_error_and_the_next_call_starts_afresh(taught):
+    img = render_dp_scene(_scene(CornerPose(505.0, 385.0, 0.0), 12))
+    pool = MatchPool(1)
+    try:
+        pool.warm_up()
+        os.kill(_workers(pool)[0].pid, signal.SIGKILL)
+        with pytest.raises(VisionError, match="died"):
+            pool.find_corners(taught, img, **KW)
+        ms, _ = pool.find_corners(taught, img, **KW)
+        assert ms and abs(ms[0].x - 505.0) < 0.3
+    finally:
+        pool.close()
+
+
+def test_a_hung_worker_is_a_vision_error_after_the_job_timeout_and_is_killed(taught):
+    img = render_dp_scene(_scene(CornerPose(505.0, 385.0, 0.0), 13))
+    pool = MatchPool(1, job_timeout_s=1.0)
+    try:
+        pool.warm_up()
+        hung = _workers(pool)[0]
+        os.kill(hung.pid, signal.SIGSTOP)
+        with pytest.raises(VisionError, match="no answer"):
+            pool.find_corners(taught, img, **KW)
+        hung.join(timeout=5.0)
+        assert not hung.is_alive()
+        ms, _ = pool.find_corners(taught, img, **KW)
+        assert ms and abs(ms[0].x - 505.0) < 0.3
+    finally:
+        pool.close()
