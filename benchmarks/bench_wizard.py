@@ -59,21 +59,21 @@ def _one_run(seed: int, noise_px: float, log) -> dict:
             if cam == "dp1" and label.startswith("grid") and "dp1" not in injected:
                 # the 4th grid view of dp1 (after the reference view) sees its corner
                 # drawn 9 px off
-                orig_grab = wiz.grab
+                orig_expose = wiz.expose
                 count = {"n": 0}
 
-                def grab(c):
+                def expose(c):
                     if c == "dp1":
                         count["n"] += 1
                         if count["n"] == 4:
                             sim.inject_camera_fault("dp1", "shift", shift_px=(9.0, 0.0))
                             injected["dp1"] = 4   # index of that view in the fit
-                    return orig_grab(c)
-                wiz.grab = grab
+                    return orig_expose(c)
+                wiz.expose = expose
                 try:
                     return orig_run_views(cam, model, plan, label, res, **kw)
                 finally:
-                    wiz.grab = orig_grab
+                    wiz.expose = orig_expose
             return orig_run_views(cam, model, plan, label, res, **kw)
         wiz._run_views = run_views
         t0 = time.monotonic()

@@ -207,6 +207,59 @@ class Wizard(DpSteps):
                     raise
                 log.warning("%s: %s; grabbing again", cam, exc)
 
+    def expose(self, cam: str):
+        """Expose ``cam`` (retried as :meth:`grab`); returns a callable -> the image.
+
+        When this returns the robot may move: the camera has ended its exposure
+        (:func:`controller.devices.base.expose`)."""
+        from controller.devices.base import expose
+        from controller.errors import CameraTimeout, FrameError
+        for attempt in range(self.s.grab_retries + 1):
+            try:
+                fetch = expose(self.devs[cam], self.s.grab_timeout_s)
+                return lambda: fetch().image
+            except (CameraTimeout, FrameError) as exc:
+                if attempt == self.s.grab_retries:
+                    raise
+                log.warning("%s: %s; grabbing again", cam, exc)
+
+    def visit(self, cam: str, poses, work, label: str, speed: float | None = None) -> None:
+        """Move through ``poses``; at each, expose ``cam`` and call ``work(i, image, pose)``.
+
+        Pipelined: after each exposure the robot is sent on to the next pose while the
+        frame is read out and ``work`` runs on it.  A frame lost after the robot left
+        (timeout, corrupt) is taken again at the end, from its pose, by :meth:`grab`,
+        whose errors then stand.  ``pose`` is the robot's reported pose at the exposure.
+        """
+        from controller.errors import CameraTimeout, FrameError
+        poses = list(poses)
+        lost: list[int] = []
+        pending = None
+
+        def collect(p):
+            i, reported, fetch = p
+            try:
+                img = fetch()
+            except (CameraTimeout, FrameError) as exc:
+                log.warning("%s: view %d: %s; taken again at the end", cam, i, exc)
+                lost.append(i)
+                return
+            work(i, img, reported)
+
+        for i, pose in enumerate(poses):
+            self.p.progress(f"{cam} {label}", i, len(poses))
+            self.start_move(pose, speed)
+            if pending is not None:
+                collect(pending)
+            reported = self.finish_move()
+            pending = (i, reported, self.expose(cam))
+        if pending is not None:
+            collect(pending)
+        for i in lost:
+            reported = self.move(poses[i], speed)
+            work(i, self.grab(cam), reported)
+        self.p.progress(f"{cam} {label}", len(poses), len(poses))
+
     def pick_plate(self) -> None:
         if self.robot.get_digital_out(self.vacuum):
             if self.p.ask("The vacuum is on: does the gripper hold a plate already?", True):

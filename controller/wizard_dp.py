@@ -307,32 +307,22 @@ class DpSteps:
         return plan
 
     def _run_views(self, cam, model, plan, label, res, radius_px=None) -> list[View]:
-        """Visit ``plan`` [(pose, angle_deg, kind, expected_px)]; the matcher works on
-        each image while the robot moves to the next pose."""
+        """Visit ``plan`` [(pose, angle_deg, kind, expected_px)] (:meth:`Wizard.visit`):
+        the image is read out and the matcher works on it while the robot moves on."""
         out: list[View] = []
         sign = getattr(self, "_img_sign", 1.0)
-        pending = None
 
-        def detect(p):
-            img, reported, kind, near, i, a = p
+        def work(i, img, reported):
+            _, a, kind, near = plan[i]
             # the commanded turn is known: search +-3 deg about it, not the whole range
-            m = self.find(cam, img, model, 3.0, near, radius_px, centre_deg=sign * a)
+            m = self.find(cam, img, model, 3.0, near, radius_px, centre_deg=sign * float(a))
             if m is None:
                 res.missed += 1
                 log.warning("%s: mark not found at view %d (%s)", cam, i, kind)
                 return
             out.append(View((m.x, m.y), reported, kind, m.score))
 
-        for i, (pose, a, kind, near) in enumerate(plan):
-            self.p.progress(f"{cam} {label}", i, len(plan))
-            self.start_move(pose)
-            if pending is not None:
-                detect(pending)
-            reported = self.finish_move()
-            pending = (self.grab(cam), reported, kind, near, i, float(a))
-        if pending is not None:
-            detect(pending)
-        self.p.progress(f"{cam} {label}", len(plan), len(plan))
+        self.visit(cam, [p[0] for p in plan], work, label)
         return out
 
     def _fit(self, views, centre, fit_planar_mapping, views_from_poses):

@@ -128,16 +128,16 @@ def calibrate_drip(wiz, cam: str, operator):
     plan += [PlannedPose(rotate_about_base_z(hold, math.radians(a), (cx, cy)), a, "rotation")
              for a in s.drip_angles_deg]
     views = []
-    for i, pp in enumerate(plan):
-        p.progress(f"{cam} mapping", i, len(plan))
-        reported = wiz.move(pp.pose)
-        parts = judge_drip(model, wiz.grab(cam)).parts
+
+    def work(i, img, reported):
+        parts = judge_drip(model, img).parts
         if not parts:
             res.missed += 1
-            continue
+            return
         best = max(parts, key=lambda q: q.score)
-        views.append(View((best.x, best.y), reported, pp.kind, best.score))
-    p.progress(f"{cam} mapping", len(plan), len(plan))
+        views.append(View((best.x, best.y), reported, plan[i].kind, best.score))
+    # the held part is judged while the robot moves on to the next pose
+    wiz.visit(cam, [pp.pose for pp in plan], work, "mapping")
     res.views, res.ref_pose = views, hold
     if len(views) < 6:
         raise CalibrationError(f"{cam}: the held part was found in only {len(views)} views")

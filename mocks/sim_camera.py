@@ -63,6 +63,8 @@ class SimCamera:
         self.faults = dict(faults or {})
         self.grabs = 0
         self._client: WorldClient | None = None
+        self._ticket: int | None = None
+        self._fault: str | None = None
 
     def open(self) -> None:
         if self._client is not None:
@@ -89,25 +91,53 @@ class SimCamera:
         FrameError : an incomplete or malformed frame.
         CameraError : the camera is not open or the world refused.
         """
+        fault, t0 = self._count("grab", timeout_s), time.monotonic()
+        reply, data = self._request("grab", timeout_s, camera=self.camera)
+        return self._frame(reply, data, fault, t0)
+
+    def trigger(self, timeout_s: float = 2.0) -> None:
+        """Expose now; returns when the exposure has ended (the scene may then change).
+
+        The frame is drawn by the world meanwhile and collected by :meth:`fetch` (the
+        TriggeredCamera capability, :class:`controller.devices.base.TriggeredCamera`).
+        """
+        self._fault = self._count("trigger", timeout_s)
+        reply, _ = self._request("trigger", timeout_s, camera=self.camera)
+        self._ticket = int(reply["ticket"])
+
+    def fetch(self, timeout_s: float = 2.0) -> Frame:
+        """The frame of the last :meth:`trigger` (errors as :meth:`grab`)."""
+        ticket, self._ticket = self._ticket, None
+        if ticket is None:
+            raise CameraError("fetch without a trigger", device=self.url, request="fetch")
+        t0 = time.monotonic()
+        reply, data = self._request("fetch", timeout_s, camera=self.camera, ticket=ticket)
+        return self._frame(reply, data, self._fault, t0)
+
+    def _count(self, request: str, timeout_s: float):
         if self._client is None:
-            raise CameraError("camera is not open", device=self.url, request="grab")
+            raise CameraError("camera is not open", device=self.url, request=request)
         self.grabs += 1
         fault = self.faults.get(self.grabs)
-        t0 = time.monotonic()
         if fault == "timeout":
             time.sleep(timeout_s)
             raise CameraTimeout(f"no frame within {timeout_s:.2f} s (injected)", device=self.url,
-                                request="grab")
+                                request=request)
+        return fault
+
+    def _request(self, request: str, timeout_s: float, **args):
         try:
-            reply, data = self._client.request("grab", timeout_s=timeout_s, camera=self.camera)
+            return self._client.request(request, timeout_s=timeout_s, **args)
         except (socket.timeout, TimeoutError):
             raise CameraTimeout(f"no frame within {timeout_s:.2f} s", device=self.url,
-                                request="grab") from None
+                                request=request) from None
         except (OSError, ValueError) as exc:
             raise CameraError(f"link to the simulated camera lost: {exc}", device=self.url,
-                              request="grab") from None
+                              request=request) from None
         except RuntimeError as exc:
-            raise CameraError(str(exc), device=self.url, request="grab") from None
+            raise CameraError(str(exc), device=self.url, request=request) from None
+
+    def _frame(self, reply: dict, data: bytes, fault, t0: float) -> Frame:
         shape = tuple(int(v) for v in reply.get("shape", ()))
         if fault == "corrupt" or reply.get("status") != "complete":
             raise FrameError(f"incomplete frame (grab {self.grabs})", device=self.url,

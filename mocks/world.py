@@ -446,10 +446,9 @@ class World:
         # is added per grab by :meth:`render`)
         jit = self.s.detection_noise_px
         nr = np.random.default_rng(seed)
-        if jit > 0:
-            j = lambda c: None if c is None else CornerPose(c.x_px + nr.normal(0, jit),  # noqa: E731
-                                                             c.y_px + nr.normal(0, jit), c.angle_deg)
-            return dataclasses.replace(base, plate=j(plate), blm=j(base.blm), noise_sigma=0.0)
+        if jit > 0 and plate is not None:   # the module's jitter: see render_job
+            plate = CornerPose(plate.x_px + nr.normal(0, jit), plate.y_px + nr.normal(0, jit),
+                               plate.angle_deg)
         return dataclasses.replace(base, plate=plate, noise_sigma=0.0)
 
     def render(self, cam: str, plate_shift_px=None) -> np.ndarray:
@@ -470,11 +469,12 @@ class World:
             raise KeyError(f"no camera {cam!r} in the world (have {', '.join(self.cameras)})")
         scene, model = self.dp_scene_for(cam, seed, plate_shift_px), self.cams[cam]
         sigma = self._films[cam].noise_sigma
-        if self.s.detection_noise_px > 0:     # the module itself jitters per grab: no cache
-            from mocks.dp_scene import render_dp_scene
-            return lambda: _add_noise(model.apply_distortion(render_dp_scene(scene)), sigma, seed)
         cache, key = self._render_cache, self._module_no
-        return lambda: _add_noise(cache.render(cam, key, scene, model), sigma, seed)
+        shift = None
+        if self.s.detection_noise_px > 0:     # the module jitters per grab as a whole
+            jit = np.random.default_rng(seed + 1).normal(0.0, self.s.detection_noise_px, 2)
+            shift = (float(jit[0]), float(jit[1]))
+        return lambda: _add_noise(cache.render(cam, key, scene, model, shift), sigma, seed)
 
     def drip_scene_for(self, seed: int):
         parts = list(self.drip.parts)

@@ -102,17 +102,31 @@ class DpRenderCache:
             self._static[cam] = hit
         return hit[1]
 
-    def render(self, cam: str, key, scene: ds.DpScene, camera_model) -> np.ndarray:
+    def render(self, cam: str, key, scene: ds.DpScene, camera_model,
+               module_shift_px=None) -> np.ndarray:
+        """``module_shift_px`` (dx, dy): the whole module (fixture, back plate, films)
+        drawn displaced by that sub-pixel amount (bilinear), a per-grab jitter of the
+        target; the plate's pose is the scene's own."""
         with self._guard:
             lock = self._locks.setdefault(cam, threading.Lock())
         with lock:                    # one camera at a time; cameras in parallel
-            return self._render(cam, key, scene, camera_model)
+            return self._render(cam, key, scene, camera_model, module_shift_px)
 
-    def _render(self, cam: str, key, scene: ds.DpScene, camera_model) -> np.ndarray:
+    def _render(self, cam: str, key, scene: ds.DpScene, camera_model,
+                module_shift_px=None) -> np.ndarray:
         if scene.noise_sigma > 0:
             raise ValueError("the cached renderer draws noise-free frames (noise_sigma 0)")
         st = self._get(cam, key, scene)
+        static = st.img
+        if module_shift_px is not None and any(module_shift_px):
+            dx, dy = (float(v) for v in module_shift_px)
+            static = ds.cv2.warpAffine(st.img, np.float32([[1, 0, dx], [0, 1, dy]]),
+                                       (st.img.shape[1], st.img.shape[0]),
+                                       flags=ds.cv2.INTER_LINEAR,
+                                       borderMode=ds.cv2.BORDER_REFLECT)
         if scene.plate is None:
+            if static is not st.img:
+                return camera_model.apply_distortion(_finish(static, scene))
             hit = st.target_only.get(id(camera_model))
             if hit is None or hit[0] is not camera_model:
                 img = _finish(st.img.copy(), scene)
@@ -138,9 +152,9 @@ class DpRenderCache:
         if scene.plate_shading:
             u, _ = ds._local(X, Y, scene.plate)
             beneath += u * np.float32(scene.plate_shading / 1000.0)
-        beneath -= st.img
+        beneath -= static
         beneath *= cov
-        beneath += st.img
+        beneath += static
         return camera_model.apply_distortion(_finish(beneath, scene))
 
 

@@ -20,6 +20,12 @@ when the reply has ``"nbytes": N > 0`` exactly N raw bytes follow the line.
                     ``status`` ("complete" | "incomplete"), ``nbytes``, then the
                     C-order pixels.  An armed ``timeout`` fault sends nothing
                     for ``hold_s``; a ``corrupt`` fault sends an incomplete frame.
+``trigger``         ``camera``: expose now (the scene is fixed from the robot's pose at
+                    this moment) and draw the frame in the background; the reply
+                    ``{"ticket", "timestamp_s"}`` comes at once, so the robot may
+                    move while the frame is drawn (a camera's exposure end).
+``fetch``           ``camera``, ``ticket``: the frame of that trigger, as ``grab``
+                    replies (waits for the drawing; faults as ``grab``).
 ``truth``           the whole truth (:meth:`World.truth`), JSON only.
 ``new_cycle``       a new BLM (random pose) at the station.
 ``new_batch``       a new random drip batch on the conveyor.
@@ -68,6 +74,8 @@ class WorldService:
         self.world = world
         self.lock = threading.RLock()
         self.faults: dict[str, list[dict]] = {}
+        self._pending: dict[str, tuple] = {}     # camera -> the triggered frame in flight
+        self._ticket = 0
         self._stop = threading.Event()
         self._ctl = None
         self.polls = 0
@@ -115,6 +123,10 @@ class WorldService:
             return {"cycle": w.cycle, "grabs": w.grabs}, b""
         if cmd == "grab":
             return self._grab(str(req.get("camera", "")))
+        if cmd == "trigger":
+            return self._trigger(str(req.get("camera", "")))
+        if cmd == "fetch":
+            return self._fetch(str(req.get("camera", "")), int(req.get("ticket", -1)))
         if cmd == "truth":
             self.poll_now()
             with self.lock:
@@ -162,26 +174,69 @@ class WorldService:
                 q.pop(0)
             return dict(f)
 
-    def _grab(self, cam: str) -> tuple[dict, bytes]:
+    def _expose(self, cam: str):
+        """Fix the scene camera ``cam`` sees now -> (fault, timestamp, grab no., job)."""
         if cam not in self.world.cameras:
             raise ValueError(f"no camera {cam!r} (have {', '.join(self.world.cameras)})")
         fault = self._take_fault(cam)
         if fault and fault["kind"] == "timeout":
-            time.sleep(fault["hold_s"])
-            return {"status": "dropped"}, b""
+            return fault, time.time(), 0, None
         self.poll_now()
         with self.lock:
             ts = time.time()
             shift = fault["shift_px"] if fault and fault["kind"] == "shift" else None
             job = self.world.render_job(cam, shift)
-            k = self.world.grabs
-        img = job()      # outside the lock: the cameras render in parallel
+            return fault, ts, self.world.grabs, job
+
+    @staticmethod
+    def _frame(fault, ts: float, k: int, img) -> tuple[dict, bytes]:
+        if img is None:                        # an armed timeout: no answer for hold_s
+            time.sleep(fault["hold_s"])
+            return {"status": "dropped"}, b""
         data = np.ascontiguousarray(img).tobytes()
         status = "complete"
         if fault and fault["kind"] == "corrupt":
             data, status = data[: len(data) // 3], "incomplete"
         return {"shape": list(img.shape), "dtype": "uint8", "timestamp_s": ts, "grab": k,
                 "status": status}, data
+
+    def _grab(self, cam: str) -> tuple[dict, bytes]:
+        fault, ts, k, job = self._expose(cam)
+        img = job() if job is not None else None   # outside the lock: cameras in parallel
+        return self._frame(fault, ts, k, img)
+
+    def _trigger(self, cam: str) -> tuple[dict, bytes]:
+        fault, ts, k, job = self._expose(cam)
+        slot: dict = {"done": threading.Event(), "img": None, "error": None}
+
+        def draw():
+            try:
+                slot["img"] = job() if job is not None else None
+            except Exception as exc:  # reported by the fetch
+                slot["error"] = exc
+            finally:
+                slot["done"].set()
+        with self.lock:
+            self._ticket += 1
+            ticket = self._ticket
+            # one frame in flight per camera, as a camera's single frame buffer: a new
+            # trigger drops the frame nobody fetched
+            self._pending[cam] = (ticket, fault, ts, k, slot)
+        threading.Thread(target=draw, daemon=True, name=f"world-draw-{cam}").start()
+        return {"ticket": ticket, "timestamp_s": ts}, b""
+
+    def _fetch(self, cam: str, ticket: int) -> tuple[dict, bytes]:
+        with self.lock:
+            hit = self._pending.get(cam)
+            if hit is None or hit[0] != ticket:
+                raise ValueError(f"camera {cam!r} has no triggered frame {ticket} (a later "
+                                 "trigger replaced it, or it was fetched)")
+            del self._pending[cam]
+        _, fault, ts, k, slot = hit
+        slot["done"].wait()
+        if slot["error"] is not None:
+            raise slot["error"]
+        return self._frame(fault, ts, k, slot["img"])
 
 
 def _jsonable(o):

@@ -84,6 +84,49 @@ def test_sim_camera_sees_the_plate_move_as_the_robot_truly_moves(sim, robot):
     cam.close()
 
 
+def _hold_plate_over_dp1(sim, robot, cam):
+    """The plate held with its corner in dp1's view -> (dp1's view of the target alone,
+    that pose); picks a plate at the feed unless one is held (the module's sim is shared)."""
+    dp = sim.cfg["dp"]
+    feed, insp, home = _pose(dp["feed_pose"]), _pose(dp["inspection_pose"]), _pose(dp["home_pose"])
+    robot.move_l(home, 1000, 4000)
+    target_view = cam.grab(5).image
+    if not sim.truth()["vacuum"]:
+        up = Pose(feed.x_mm, feed.y_mm, feed.z_mm + 50, *feed.rotvec_rad)
+        robot.move_l(up, 1000, 4000)
+        robot.move_l(feed, 500, 4000)
+        robot.set_digital_out(0, True)
+        time.sleep(0.1)
+        robot.move_l(up, 1000, 4000)
+    out = Pose(insp.x_mm - 15, insp.y_mm - 15, insp.z_mm, *insp.rotvec_rad)
+    robot.move_l(out, 1000, 4000)
+    return target_view, out
+
+
+def test_a_triggered_frame_shows_the_pose_at_the_trigger_though_the_robot_moved_on(sim, robot):
+    from controller.devices.base import TriggeredCamera, expose
+    from controller.errors import CameraError
+    cam = _cam(sim, "dp1")
+    assert isinstance(cam, TriggeredCamera)
+    target_view, out = _hold_plate_over_dp1(sim, robot, cam)
+    true0 = sim.truth()["corners_px"]["dp1"]["plate"]
+    fetch = expose(cam, 5)                           # exposed here ...
+    robot.move_l(Pose(out.x_mm + 3.0, out.y_mm, out.z_mm, *out.rotvec_rad), 500, 4000)
+    true1 = sim.truth()["corners_px"]["dp1"]["plate"]
+    g0 = guess_plate_corner(fetch().image, target_view)   # ... collected after the move
+    g1 = guess_plate_corner(cam.grab(5).image, target_view)
+    assert math.hypot(true1[0] - true0[0], true1[1] - true0[1]) > 40
+    assert math.hypot(g0.x - true0[0], g0.y - true0[1]) < 0.3
+    assert math.hypot(g1.x - true1[0], g1.y - true1[1]) < 0.3
+    with pytest.raises(CameraError, match="without a trigger"):
+        cam.fetch(5)                                 # that frame was collected
+    sim.inject_camera_fault("dp1", "corrupt")
+    cam.trigger(5)
+    with pytest.raises(FrameError):
+        cam.fetch(5)
+    cam.close()
+
+
 def test_frames_carry_no_truth(sim):
     cam = _cam(sim, "dp2")
     f = cam.grab(5)

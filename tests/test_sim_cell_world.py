@@ -220,3 +220,21 @@ def test_the_cached_dp_render_draws_the_same_pixels_as_the_scene_renderer():
             sc = dataclasses.replace(scene, plate=plate, seed=scene.seed)
             assert np.array_equal(cache.render("c", module, sc, cam), render_dp_scene(sc)), \
                 (module, k)
+
+
+
+def test_a_module_jitter_moves_the_cached_module_by_that_subpixel_shift():
+    import dataclasses
+    import cv2
+    from mocks.dp_scene import random_dp_scene
+    from mocks.world_render import DpRenderCache
+    cache = DpRenderCache()
+    cam = CameraModel("c", (0.0, 0.0), 0.05, 0.0, False, 0.0, 640, 480)
+    scene = dataclasses.replace(random_dp_scene(np.random.default_rng(3), "easy", positive=False,
+                                                width=640, height=480), noise_sigma=0.0)
+    still = cache.render("c", 0, scene, cam)
+    moved = cache.render("c", 0, scene, cam, (0.6, -0.3))
+    win = cv2.createHanningWindow((640, 480), cv2.CV_32F)
+    (dx, dy), _ = cv2.phaseCorrelate(still.astype(np.float32), moved.astype(np.float32), win)
+    assert abs(dx - 0.6) < 0.1 and abs(dy + 0.3) < 0.1, (dx, dy)
+    assert np.array_equal(cache.render("c", 0, scene, cam), still)   # the cache is untouched

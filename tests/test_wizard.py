@@ -147,3 +147,76 @@ def test_wizard_drip_step_sweeps_the_light_teaches_and_maps_the_conveyor(tmp_pat
     x, y = cal.drip_pixel_to_base(1296.0, 972.0)
     assert abs(x - 650.0) < 5 and abs(y - 700.0) < 5     # the field's centre, roughly
     assert (tmp_path / "var" / "models" / "drip.npz").exists()
+
+
+class _FakeRobot:
+    """Records the order of sends; the pose is reached at once."""
+
+    def __init__(self, events):
+        self.events, self.pose = events, None
+
+    def move_l(self, pose, v, a, asynchronous=False):
+        self.events.append(("move", pose.x_mm))
+        self.pose = pose
+
+    def wait_motion(self, timeout_s):
+        pass
+
+    def tcp_pose(self):
+        return self.pose
+
+
+class _FakeTriggeredCamera:
+    """A triggered camera whose frame is the robot's x at the trigger; fetches listed in
+    ``fail`` are lost (a corrupt frame)."""
+
+    name = "dp1"
+
+    def __init__(self, robot, events, fail=()):
+        self.robot, self.events, self.fail, self.n, self.x = robot, events, set(fail), 0, None
+
+    def open(self):
+        pass
+
+    def close(self):
+        pass
+
+    def trigger(self, timeout_s=2.0):
+        self.x = self.robot.pose.x_mm
+        self.events.append(("trigger", self.x))
+
+    def fetch(self, timeout_s=2.0):
+        from controller.devices.base import Frame
+        from controller.errors import FrameError
+        self.n += 1
+        if self.n in self.fail:
+            raise FrameError("corrupt frame (test)")
+        return Frame(np.full((2, 2), self.x), 0.0, self.name)
+
+    def grab(self, timeout_s=2.0):
+        self.trigger(timeout_s)
+        return self.fetch(timeout_s)
+
+
+def test_visit_sends_the_next_move_after_the_exposure_and_retakes_a_lost_frame():
+    from calib.geometry import Pose
+    from controller.wizard import Prompter, Wizard
+    events, seen = [], []
+    quiet = open(os.devnull, "w")
+    wiz = Wizard(load_config(None), Prompter(auto=True, stream=quiet))
+    wiz.robot = _FakeRobot(events)
+    wiz.devs = {"dp1": _FakeTriggeredCamera(wiz.robot, events, fail={2})}
+    poses = [Pose(float(x), 0.0, 100.0, 3.14159, 0.0, 0.0) for x in (10, 20, 30, 40)]
+
+    def work(i, img, pose):
+        events.append(("work", i))
+        seen.append((i, float(img[0, 0]), pose.x_mm))
+    wiz.visit("dp1", poses, work, "test")
+    quiet.close()
+    # each frame shows the pose of its own exposure; the lost one (view 1) taken again
+    assert seen == [(0, 10, 10), (2, 30, 30), (3, 40, 40), (1, 20, 20)]
+    # pipelined: a view's frame is worked on after the move to the next pose was sent
+    assert events == [("move", 10), ("trigger", 10), ("move", 20), ("work", 0),
+                      ("trigger", 20), ("move", 30), ("trigger", 30), ("move", 40),
+                      ("work", 2), ("trigger", 40), ("work", 3),
+                      ("move", 20), ("trigger", 20), ("work", 1)]

@@ -118,6 +118,37 @@ class Camera(Protocol):
     def grab(self, timeout_s: float = 2.0) -> Frame: ...
 
 
+@runtime_checkable
+class TriggeredCamera(Camera, Protocol):
+    """A camera whose exposure is started apart from the image transfer (an optional
+    capability: HALCON's ``grab_image_start`` / ``grab_image_async``, a GenICam
+    software trigger and its ExposureEnd).
+
+    ``trigger`` returns when the exposure has ended, so the scene (the robot) may move
+    while the frame is read out; ``fetch`` returns that frame.  One frame is in flight
+    at a time: a second ``trigger`` drops an unfetched frame.  Use :func:`expose`,
+    which falls back to ``grab`` for cameras without the capability.
+    """
+
+    def trigger(self, timeout_s: float = 2.0) -> None: ...
+    def fetch(self, timeout_s: float = 2.0) -> Frame: ...
+
+
+def expose(camera: Camera, timeout_s: float = 2.0):
+    """Expose ``camera`` now; returns a callable that returns the :class:`Frame`.
+
+    When this returns the scene may change: a :class:`TriggeredCamera` has ended its
+    exposure (the frame is collected by the callable), any other camera has been
+    grabbed whole.  Errors are the camera's (CameraTimeout, FrameError, CameraError),
+    from this call or from the callable.
+    """
+    if isinstance(camera, TriggeredCamera):
+        camera.trigger(timeout_s)
+        return lambda: camera.fetch(timeout_s)
+    frame = camera.grab(timeout_s)
+    return lambda: frame
+
+
 # -- Light ------------------------------------------------------------------------------
 @runtime_checkable
 class Light(Protocol):
