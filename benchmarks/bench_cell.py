@@ -82,6 +82,12 @@ def dp_figures(recs) -> dict:
     vis = [v for r in recs if r.extra for v in r.extra.get("vision_ms_per_locate", [])]
     grab = [v for r in recs if r.extra for v in r.extra.get("grab_ms_per_locate", [])]
     vcpu = [v for r in recs if r.extra for v in r.extra.get("vision_cpu_ms_per_locate", [])]
+    by_what: dict[str, list] = {"target": [], "plate 0": [], "plate N": []}
+    for r in recs:
+        for what, v in zip((r.extra or {}).get("locate_what", []),
+                           (r.extra or {}).get("vision_ms_per_locate", [])):
+            by_what["plate N" if what.startswith("plate") and what != "plate 0"
+                    else what].append(v)
     over, steps = [], {}
     for r in ok:
         dwell = float(r.extra.get("dwell_s", 0.0))
@@ -99,6 +105,9 @@ def dp_figures(recs) -> dict:
         "iter_median": statistics.median(its) if its else None,
         "iter_max": max(its) if its else None,
         "vision_ms": percentile(vis, 0.5), "vision_p95_ms": percentile(vis, 0.95),
+        "vision_by_locate_ms": {k: {"n": len(v), "median": percentile(v, 0.5),
+                                    "p95": percentile(v, 0.95), "max": max(v) if v else None}
+                                for k, v in by_what.items()},
         "grab_ms": percentile(grab, 0.5), "grab_p95_ms": percentile(grab, 0.95),
         "vision_cpu_ms": percentile(vcpu, 0.5), "vision_cpu_p95_ms": percentile(vcpu, 0.95),
         "load_avg": _load(),
@@ -171,7 +180,12 @@ def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
                f"| true angle residual, median | {_f(dp['angle_median_deg'], '.5f')} deg | <= {T['angle_median_deg']} deg | {_mark(dp['angle_median_deg'], T['angle_median_deg'])} |",
                f"| iterations, median / max | {_f(dp['iter_median'], 'g')} / {_f(dp['iter_max'], 'g')} | <= 2 / <= 5 | {_mark(dp['iter_median'], 2)} / {_mark(dp['iter_max'], 5)} |",
                f"| vision per locate (2 cameras), median / p95 | {_f(dp['vision_ms'], '.0f')} / {_f(dp['vision_p95_ms'], '.0f')} ms | <= 250 ms | {_mark(dp['vision_ms'], T['vision_ms'])} |",
-               f"| vision CPU per locate (slower camera's match thread), median / p95 | {_f(dp['vision_cpu_ms'], '.0f')} / {_f(dp['vision_cpu_p95_ms'], '.0f')} ms | (<= 250 ms with a core per camera) | {_mark(dp['vision_cpu_ms'], T['vision_ms'])} |",
+               *[f"| vision per locate, {label} (n {dp['vision_by_locate_ms'][k]['n']}), median / p95 / max | {_f(dp['vision_by_locate_ms'][k]['median'], '.0f')} / {_f(dp['vision_by_locate_ms'][k]['p95'], '.0f')} / {_f(dp['vision_by_locate_ms'][k]['max'], '.0f')} ms | <= 250 ms | {_mark(dp['vision_by_locate_ms'][k]['p95'], T['vision_ms'])} (p95) |"
+                 for k, label in (("target", "target (window)"),
+                                  ("plate 0", "plate, first (whole field)"),
+                                  ("plate N", "plate after a correction (alignment iterations)"))
+                 if dp.get("vision_by_locate_ms", {}).get(k, {}).get("n")],
+               f"| vision CPU per locate (slower camera's match, in its worker), median / p95 | {_f(dp['vision_cpu_ms'], '.0f')} / {_f(dp['vision_cpu_p95_ms'], '.0f')} ms | (<= 250 ms with a core per camera) | {_mark(dp['vision_cpu_ms'], T['vision_ms'])} |",
                f"| grab per locate (2 cameras in parallel: the simulated cameras' render), median / p95 | {_f(dp['grab_ms'], '.0f')} / {_f(dp['grab_p95_ms'], '.0f')} ms | (camera) | |",
                f"| controller overhead per cycle, median / p95 | {_f(dp['overhead_ms'], '.1f')} / {_f(dp['overhead_p95_ms'], '.1f')} ms | <= 50 ms | {_mark(dp['overhead_ms'], T['overhead_ms'])} |",
                f"| load average at the end (1 / 5 / 15 min) | {dp.get('load_avg', '?')} | | |",
@@ -193,8 +207,8 @@ def markdown(cmd: str, dp: dict | None, drip: dict | None, errors: dict,
             md.append("NG/fault messages seen: " + "; ".join(drip["ng_messages"]) + "\n")
     elif "drip" in errors:
         md.append(f"Drip: not measured - {errors['drip']}\n")
-    md.append(NOTE_START + "matching both cameras (in parallel, first match start to last "
-              "match end) and choosing the pose; the grab (image acquisition, here the "
+    md.append(NOTE_START + "matching both cameras (each in a worker process, after both "
+              "grabs; first match start to last match end) and choosing the pose; the grab (image acquisition, here the "
               "simulated camera rendering the frame in the world process) is apart.  "
               "Overhead = cycle time (CYCLE_REQ seen to DONE written) minus robot motion "
               "(async moves incl. the 5 ms polling), vision, grabs and dwells "

@@ -13,19 +13,20 @@ machines with one core.  A worker that dies or does not answer is a
 :class:`~controller.errors.VisionError` naming what happened; the pool is
 started afresh on the next call, so one crash costs one cycle, not the cell.
 
-A model is pickled once per object in this process and sent with every job
-(about 27 KB); each worker keeps the models it has seen by their digest, so its
-per-model caches (pyramid point sets, segment axes) survive between jobs.
+A model goes with every job (the executor serialises it, about 27 KB), under a
+key given once per model object in this process; each worker keeps the models
+it has seen by that key, so its per-model caches (pyramid point sets, segment
+axes) survive between jobs.  Nothing here reads files: the models come from
+:class:`controller.cell.models.ModelCache` (npz, no pickle).
 """
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import multiprocessing
-import pickle
 import threading
 import time
+import uuid
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
@@ -46,15 +47,16 @@ def _init_worker() -> None:
     cv2.setNumThreads(1)
 
 
-def _worker_find(digest: str, blob: bytes, image, kwargs: dict):
+def _worker_find(key: str, model, image, kwargs: dict):
     """Run in a worker: -> (matches, thread CPU seconds)."""
     from vision.corner import find_corners
     c0 = time.thread_time()
-    model = _MODELS.get(digest)
-    if model is None:
+    if key in _MODELS:
+        model = _MODELS[key]          # the one whose caches are filled
+    else:
         if len(_MODELS) >= _MODELS_MAX:
             _MODELS.clear()
-        model = _MODELS[digest] = pickle.loads(blob)
+        _MODELS[key] = model
     out = find_corners(model, image, **kwargs)
     return out, time.thread_time() - c0
 
@@ -77,7 +79,7 @@ class MatchPool:
         self.job_timeout_s = float(job_timeout_s)
         self._lock = threading.Lock()
         self._pool: ProcessPoolExecutor | None = None
-        self._blobs: dict[int, tuple[object, str, bytes]] = {}
+        self._keys: dict[int, tuple[object, str]] = {}
 
     def _executor(self) -> ProcessPoolExecutor:
         with self._lock:
@@ -101,15 +103,14 @@ class MatchPool:
             # closed meanwhile, or the workers would not start: the first locate says so
             log.debug("corner-match workers not warmed up: %s", exc)
 
-    def _blob(self, model) -> tuple[str, bytes]:
-        hit = self._blobs.get(id(model))
-        if hit is None or hit[0] is not model:
-            blob = pickle.dumps(model, protocol=pickle.HIGHEST_PROTOCOL)
-            hit = (model, hashlib.blake2b(blob, digest_size=16).hexdigest(), blob)
-            if len(self._blobs) >= _MODELS_MAX:
-                self._blobs.clear()
-            self._blobs[id(model)] = hit
-        return hit[1], hit[2]
+    def _key(self, model) -> str:
+        hit = self._keys.get(id(model))
+        if hit is None or hit[0] is not model:     # (the model is kept: its id stays its own)
+            hit = (model, uuid.uuid4().hex)
+            if len(self._keys) >= _MODELS_MAX:
+                self._keys.clear()
+            self._keys[id(model)] = hit
+        return hit[1]
 
     def find_corners(self, model, image, **kwargs):
         """:func:`vision.corner.find_corners` -> (matches, CPU seconds of the match).
@@ -121,9 +122,9 @@ class MatchPool:
             from vision.corner import find_corners
             c0 = time.thread_time()
             return find_corners(model, image, **kwargs), time.thread_time() - c0
-        digest, blob = self._blob(model)
+        key = self._key(model)
         try:
-            fut = self._executor().submit(_worker_find, digest, blob, image, kwargs)
+            fut = self._executor().submit(_worker_find, key, model, image, kwargs)
             return fut.result(timeout=self.job_timeout_s)
         except BrokenProcessPool as exc:
             self._discard()
@@ -144,7 +145,7 @@ class MatchPool:
     def close(self) -> None:
         """Stop the workers (idempotent; a later call starts them again)."""
         self._discard()
-        self._blobs.clear()
+        self._keys.clear()
 
 
 def _shutdown(pool: ProcessPoolExecutor) -> None:

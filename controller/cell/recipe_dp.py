@@ -230,6 +230,10 @@ class DpRecipe(Recipe):
         ex.setdefault("vision_ms_per_locate", []).append(round(vis_ms, 2))
         ex.setdefault("grab_ms_per_locate", []).append(round(grab_ms, 2))
         ex.setdefault("locate_ms", []).append(round((t2 - t0) * 1e3, 2))
+        # which locate: "target", "plate 0" (the first, over the whole field) or "plate N"
+        # (after correction N: the alignment iterations)
+        ex.setdefault("locate_what", []).append(which if which == "target"
+                                                else f"{which} {iteration}")
         # CPU time of the slower camera's match (in its worker): what the wall time would
         # be with a core per camera and nothing else running
         ex.setdefault("vision_cpu_ms_per_locate", []).append(
