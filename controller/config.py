@@ -158,6 +158,11 @@ SCHEMA: dict[str, Any] = {
                                         doc="window of the plate's first locate (the grip "
                                             "offset is unknown: +-3 deg turns a corner 1 m "
                                             "from the centre by 52 mm)"),
+        "first_search_min_radius_px": Field("float", 30.0, min=8, max=200,
+                                            doc="the plate's first locate (whole field) "
+                                                "searches from the coarsest pyramid level "
+                                                "where the template's radius is still this "
+                                                "(the later, narrow locates: 40 px)"),
         "inspection_follows_target": Field("bool", True,
                                            doc="shift the inspection pose by the located "
                                                "target's offset from nominal"),

@@ -22,14 +22,19 @@ def _ctx():
     return ctx
 
 
-def _feed(recipe, poses, spread_ok=None):
+def _feed(recipe, poses, spread_ok=None, fast_fails=False, fast_calls=None):
     """The recipe's locate replaced by a list of poses (and, per locate, whether the
-    cameras' match angles agreed: default always)."""
+    cameras' match angles agreed: default always); ``fast_fails``: a locate from the
+    coarser pyramid level finds nothing."""
     it = iter(poses)
     ok = iter(spread_ok) if spread_ok is not None else None
     calls = []
 
-    def locate(ctx, which, step, iteration, expected, radius, coarse=False):
+    def locate(ctx, which, step, iteration, expected, radius, coarse=False, fast=False):
+        if fast_calls is not None:
+            fast_calls.append(fast)
+        if fast and fast_fails:
+            raise CycleNg(101, "plate corner not found by camera dp1")
         calls.append(coarse)
         ctx.state["spread_ok"] = True if ok is None else next(ok)
         if not ctx.state["spread_ok"] and not coarse:
@@ -99,3 +104,15 @@ def test_a_first_locate_whose_match_angles_disagree_is_corrected_and_checked_aga
     with pytest.raises(CycleNg) as ei:
         r.do_locate_plate(ctx)
     assert ei.value.code == 101
+
+
+def test_a_first_locate_that_fails_from_the_coarser_level_is_searched_again_at_the_usual():
+    r, ctx = DpRecipe(), _ctx()
+    fast = []
+    _feed(r, [al.PlanarPose(801.0, 0.0, 0.1), al.PlanarPose(800.0, 0.0, 0.0)],
+          fast_fails=True, fast_calls=fast)
+    assert _run_locates(r, ctx, 2) == ["correct", "aligned"]
+    # first locate: coarser level (fails), then the usual levels; after the correction:
+    # the usual levels only
+    assert fast == [True, False, False]
+    assert ctx.outcome.extra["first_locate_retries"] == 1

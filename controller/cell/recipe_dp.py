@@ -145,13 +145,14 @@ class DpRecipe(Recipe):
         return x0, y0, x1, y1
 
     def _locate(self, ctx: CycleContext, which: str, step: str, iteration: int, expected,
-                radius_mm: float, coarse: bool = False):
+                radius_mm: float, coarse: bool = False, fast: bool = False):
         """Find ``which`` ("plate"/"target") corners in all cameras -> (pose, fit_err, base pts).
 
         ``expected``: PlanarPose whose corners (the product's ``{which}_corner_mm``) say
         where to search, +- ``radius_mm``.  ``coarse``: the match angles' agreement is not
         required (the pose comes from the corner positions; see :meth:`do_locate_plate`);
-        ``ctx.state["spread_ok"]`` says whether it held.
+        ``ctx.state["spread_ok"]`` says whether it held.  ``fast``: search from one pyramid
+        level more (``dp.first_search_min_radius_px``).
         """
         dp, pc = ctx.cfg["dp"], self._product(ctx)
         pool = self.matcher(ctx.cfg)
@@ -178,10 +179,16 @@ class DpRecipe(Recipe):
             x0, y0, x1, y1 = self._window(ctx, name, models[name], exp, radius_mm, img.shape)
             if x1 - x0 < 16 or y1 - y0 < 16:
                 return []
+            roi = np.ascontiguousarray(img[y0:y1, x0:x1])
+            # the first plate locate searches the whole field for a corner whose pose only
+            # has to be near (it is located again after the correction): one pyramid level
+            # more, a third of the time (docs/CONTROLLER.md, "Vision time")
+            levels = models[name].auto_levels(roi.shape, min_radius_px=float(
+                dp["first_search_min_radius_px"])) if fast else None
             t_match = time.perf_counter()
-            ms, cpu_s = pool.find_corners(models[name], np.ascontiguousarray(img[y0:y1, x0:x1]),
-                                          angle_range_deg=(-a, a), min_score=float(dp["min_score"]),
-                                          max_matches=k, lambda_=lam)
+            ms, cpu_s = pool.find_corners(models[name], roi, angle_range_deg=(-a, a),
+                                          min_score=float(dp["min_score"]), max_matches=k,
+                                          lambda_=lam, num_levels=levels)
             match_t[name] = (t_match, time.perf_counter(), cpu_s)
             return [replace(m, x=m.x + x0, y=m.y + y0) for m in ms]
 
@@ -194,12 +201,8 @@ class DpRecipe(Recipe):
         for cam in cams:
             frame, matches = res[cam]
             ctx.frames[cam] = frame
-            if not matches:
-                if ctx.recorder:
-                    ctx.recorder.detection(step, iteration, cam, float("nan"), float("nan"),
-                                           float("nan"), 0.0)
-                raise CycleNg(code, f"{which} corner not found by camera {cam}")
             cands[cam] = [(m, ctx.calibration.pixel_to_base(cam, m.x, m.y)) for m in matches]
+        missing = [cam for cam in cams if not cands[cam]]
         # the combination of candidates (one per camera) that fits the product's geometry
         # best; a false match (a film corner) rarely agrees with the other camera's corner
         # each camera's match angle, turned into the base frame (a mirrored image turns
@@ -207,7 +210,7 @@ class DpRecipe(Recipe):
         sense = {c: -math.copysign(1.0, float(np.linalg.det(np.asarray(
             ctx.calibration.camera(c).matrix_base_px, float)[:2, :2]))) for c in cams}
         max_fit, max_spread = float(dp["max_fit_error_mm"]), float(dp["max_angle_spread_deg"])
-        best = None
+        best = (None, None, float("inf"), (), 0.0)
         for combo in itertools.product(*(cands[c] for c in cams)):
             pose, err = al.pose_from_corners(local, [b for _, b in combo])
             turns = [sense[c] * m.angle_deg for c, (m, _) in zip(cams, combo)]
@@ -215,7 +218,7 @@ class DpRecipe(Recipe):
             ok = err <= max_fit and (spread <= max_spread or coarse)
             key = (not ok, spread > max_spread, -min(m.score for m, _ in combo) if ok
                    else err + spread)
-            if best is None or key < best[0]:
+            if best[0] is None or key < best[0]:
                 best = (key, pose, err, combo, spread)
         _, pose, err, combo, spread = best
         # vision = matching both cameras (in parallel: first match start to last match end)
@@ -238,6 +241,12 @@ class DpRecipe(Recipe):
         # be with a core per camera and nothing else running
         ex.setdefault("vision_cpu_ms_per_locate", []).append(
             round(max([v[2] for v in match_t.values()] or [0.0]) * 1e3, 2))
+        if missing:
+            if ctx.recorder:
+                for cam in missing:
+                    ctx.recorder.detection(step, iteration, cam, float("nan"), float("nan"),
+                                           float("nan"), 0.0)
+            raise CycleNg(code, f"{which} corner not found by camera {missing[0]}")
         for cam, (m, (x_mm, y_mm)) in zip(cams, combo):
             if ctx.recorder:
                 ctx.recorder.detection(step, iteration, cam, m.x, m.y, m.angle_deg, m.score,
@@ -316,8 +325,24 @@ class DpRecipe(Recipe):
         # toward the module's edge while its corner position still fits the geometry; the
         # pose comes from the positions, and the locate after the correction (plate at its
         # goal, its edges 5 mm from the module's) must pass the angle check
-        plate, err, base = self._locate(ctx, "plate", "locate_plate", it, ctx.state["target"],
-                                        radius, coarse=(it == 0))
+        if it == 0:
+            # over the whole field, first from one pyramid level more (a third of the
+            # time); where that finds no corner pair fitting the product, at the usual
+            # levels (docs/CONTROLLER.md, "Vision time")
+            try:
+                plate, err, base = self._locate(ctx, "plate", "locate_plate", it,
+                                                ctx.state["target"], radius, coarse=True,
+                                                fast=True)
+            except CycleNg as ng:
+                log.info("plate's first locate from the coarser level: %s; searching at the "
+                         "usual levels", ng.message)
+                ctx.outcome.extra["first_locate_retries"] = \
+                    ctx.outcome.extra.get("first_locate_retries", 0) + 1
+                plate, err, base = self._locate(ctx, "plate", "locate_plate", it,
+                                                ctx.state["target"], radius, coarse=True)
+        else:
+            plate, err, base = self._locate(ctx, "plate", "locate_plate", it,
+                                            ctx.state["target"], radius)
         corners = [c["plate_corner_mm"] for c in pc["cameras"].values()]
         r = al.residual(plate, ctx.state["target"], corners)
         ctx.state["plate"] = plate
