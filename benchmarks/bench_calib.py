@@ -233,19 +233,23 @@ def _wizard_views(cam: TrueCamera, lens, rng, design: str):
     ``fixture``: the previous default, a 4x4 grid over the quadrant outside the module
     corner (1000 x 680 px of the view), -30/-15/+15/+30 deg about the mark at the
     reference (22 views); ``field``: a 4x3 grid over the whole view (the template's
-    extent kept inside), +-40 deg about the mark at 6 grid points (26 views).  Both:
-    +-0.5 deg about the tool; every view found."""
+    extent kept inside), +-40 deg about the mark at 6 grid points (26 views);
+    ``field9``: a 3x3 grid over the whole view, +-40 deg about the mark at all 9 points
+    (29 views, the wizard's default since 2026-12-14).  All: +-0.5 deg about the tool;
+    every view found."""
     from calib.lens import distort_px
     from calib.planar import _rot2
     if design == "fixture":
         g = [(u, v) for v in np.linspace(1083, 1762, 4) for u in np.linspace(209, 1197, 4)]
         rot = [(g[5], a) for a in (-30.0, -15.0, 15.0, 30.0)]
     else:
-        g = [(u, v) for v in np.linspace(346, 1914, 3) for u in np.linspace(48, 2263, 4)]
+        nu, k = (3, 9) if design == "field9" else (4, 6)
+        g = [(u, v) for v in np.linspace(346, 1914, 3) for u in np.linspace(48, 2263, nu)]
         mid = np.array(WIZ_WH) / 2.0
-        pts = sorted(g, key=lambda q: float(np.linalg.norm(np.array(q) - mid)))[:6]
+        pts = sorted(g, key=lambda q: float(np.linalg.norm(np.array(q) - mid)))[:k]
         rot = [(q, a) for a in (40.0, -40.0) for q in pts]
-    views = [(q, 0.0) for q in g] + [(g[5], -0.5), (g[5], 0.5)] + rot
+    ref = g[4] if design == "field9" else g[5]          # the reference view
+    views = [(q, 0.0) for q in g] + [(ref, -0.5), (ref, 0.5)] + rot
     ideal = np.array([q for q, _ in views], float)
     ang = np.array([a for _, a in views])
     mark = apply_affine(cam.A_base_px, ideal)
@@ -266,7 +270,10 @@ def bench_wizard_sequence(trials: int, rng) -> list[str]:
              ("4x3 grid over the whole field, +-40 deg at 6 grid points, affine only", "field",
               False),
              ("same, radial k1 kept when an F-test (5 %) says so", "field", "auto"),
-             ("same, radial k1 with a prior of 3e-4 (1 sigma) (the wizard's)", "field", 3e-4)]
+             ("same, radial k1 with a prior of 3e-4 (1 sigma) (the wizard's until 2026-12-14)",
+              "field", 3e-4),
+             ("3x3 grid over the whole field, +-40 deg at all 9 points, radial k1 with the "
+              "prior (the wizard's)", "field9", 3e-4)]
     for k1 in (-3e-4, 0.0, 3e-4):
         lens = radial_lens(k1, WIZ_WH)
         for label, design, radial in cases:

@@ -16,6 +16,7 @@ poses around the inspection pose) against the true plate pose.
 from __future__ import annotations
 
 import argparse
+import itertools
 import math
 import os
 import statistics
@@ -100,7 +101,7 @@ def _plate_pose_errors(sim, wiz, results, seed: int, n: int = 5) -> dict:
     from calib.alignment import pose_from_corners
     from calib.geometry import rotate_about_base_z
     from controller.wizard import pose_from_cfg
-    from vision.corner import find_corner
+    from vision.corner import find_corners
     from vision.model_io import load_corner_model
     rng = np.random.default_rng(seed + 100)
     wiz.open()
@@ -115,15 +116,17 @@ def _plate_pose_errors(sim, wiz, results, seed: int, n: int = 5) -> dict:
             pose = rotate_about_base_z(insp, math.radians(a), (insp.x_mm, insp.y_mm),
                                        *rng.uniform(-3.0, 3.0, 2))
             wiz.move(pose)
-            base = []
+            cands = []
             for c in wiz.cameras:
-                m = find_corner(models[c], wiz.grab(c), angle_range_deg=(-8, 8), min_score=0.4)
-                if m is None:
-                    break
-                base.append(results[c].fit.pixel_to_base([m.x, m.y])[0])
-            if len(base) != len(wiz.cameras):
+                ms = find_corners(models[c], wiz.grab(c), angle_range_deg=(-8, 8),
+                                  min_score=0.4, max_matches=3)
+                cands.append([results[c].fit.pixel_to_base([m.x, m.y])[0] for m in ms])
+            if not all(cands):
                 continue
-            fit = pose_from_corners(part, base)
+            # as the cell does: of each camera's best matches, the pair that fits the
+            # product's geometry (a film corner rarely agrees with the other camera's)
+            fit = min((pose_from_corners(part, list(pair)) for pair in itertools.product(*cands)),
+                      key=lambda f: f.max_residual_mm)
             tp = sim.truth()["plate_pose"]
             pos_err.append(math.hypot(fit.pose.x_mm - tp[0], fit.pose.y_mm - tp[1]))
             ang_err.append(abs(fit.pose.theta_deg - tp[2]))
@@ -216,8 +219,8 @@ def main(argv=None) -> int:
         f"{_fmt(statistics.median(ae) if ae else None, 5)} deg, max "
         f"{_fmt(max(ae) if ae else None, 5)} deg",
         "- truth_error_mm is the largest error over the *whole* 130 x 97 mm field, image "
-        "corners included. The grid covers the whole field (4 x 3, windowed search), "
-        "+-40 deg about the mark at 6 points, one radial lens term fitted with the map "
+        "corners included. The grid covers the whole field (3 x 3, windowed search), "
+        "+-40 deg about the mark at all 9 points, one radial lens term fitted with the map "
         "(docs/WIZARD.md, \"Why this sequence\"); the robot's 0.0083 mm per-axis landing "
         "noise, unseen in the reported pose, is the largest noise term.",
         f"- speeds: the config's calibration.sim_speed_mm_s / sim_accel_mm_s2 (the simulated "

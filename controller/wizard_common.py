@@ -43,8 +43,8 @@ class WizardSettings:
     the defaults here are the honest ones for a real cell.
     """
 
-    grid_n: int = 4                     # grid columns over the whole field ...
-    grid_rows: int = 0                  # ... and rows (0: by the image's aspect, 3 on 4:3)
+    grid_n: int = 3                     # grid columns over the whole field ...
+    grid_rows: int = 3                  # ... and rows (0: by the image's aspect)
     grid_region: str = "field"          # "field" (the whole view) or "fixture" (the quadrant
     #                                     outside the module corner only, the old default)
     grid_span_mm: float = 60.0          # "fixture": largest width along each module edge
@@ -52,7 +52,7 @@ class WizardSettings:
     probe_mm: float = 3.0               # probe moves that measure the image direction
     coarse_deg: float = 0.5             # first rotations: a rough mark offset
     angles_deg: tuple = (40.0, -40.0)   # rotations about the mark ...
-    rotate_points: int = 6              # ... at this many grid points each
+    rotate_points: int = 9              # ... at this many grid points each (all of 3 x 3)
     fit_radial: bool = True             # solve one radial lens term with the mapping ...
     radial_prior_k1: float = 3e-4       # ... with this prior (1 sigma; 0.5 px at the corner)
     speed_mm_s: float = 250.0

@@ -8,7 +8,7 @@ Per camera (:meth:`DpSteps.calibrate_camera`):
 2. the reference view over the fixture just outside the module corner (the
    plate template is taught there when missing: over the dark fixture the
    plate's own edges are the only edges near its corner);
-3. a ``grid_n x grid_n`` grid over the *whole* field of view (less
+3. a ``grid_n x grid_rows`` grid over the *whole* field of view (less
    ``margin_px``), converted into TCP moves through the probed image
    direction, then +-``coarse_deg`` about the tool (a rough mark offset);
 4. rotations of ``angles_deg`` about the mark at ``rotate_points`` grid
@@ -243,7 +243,7 @@ class DpSteps:
 
     def _field_grid_px(self, cam: str, model) -> np.ndarray:
         """``grid_n`` x ``grid_rows`` mark positions (px) over the whole view (rows: by the
-        image's aspect unless set, 4 x 3 on a 4:3 sensor); the template
+        image's aspect when ``grid_rows`` is 0); the template
         (its edges and surface, as taught) stays ``field_margin_px`` inside the image."""
         h, w = self.target_img[cam].shape[:2]
         mg = float(self.s.field_margin_px)
@@ -347,23 +347,24 @@ class DpSteps:
         fit, centre = res.fit, res.ref_pose
         mid = grid_tcp_mm.mean(axis=0) - np.array([centre.x_mm, centre.y_mm])
         half = 0.3 * np.ptp(grid_tcp_mm, axis=0)
-        for i in range(self.s.verify_poses):
-            self.p.progress(f"{cam} verify", i, self.s.verify_poses)
+        poses = []
+        for _ in range(self.s.verify_poses):
             dx, dy = mid + self.rng.uniform(-1.0, 1.0, 2) * half
             a = float(self.rng.uniform(-3.0, 3.0))
             mark = fit.predict_mark_base((centre.x_mm, centre.y_mm), 0.0)
-            pose = rotate_about_base_z(centre, math.radians(a), mark, dx, dy)
-            reported = self.move(pose)
+            poses.append(rotate_about_base_z(centre, math.radians(a), mark, dx, dy))
+
+        def work(i, img, reported):
             ang = planar_angle_deg(reported, centre)
             pred = fit.predict_mark_base((reported.x_mm, reported.y_mm), ang)
-            m = self.find(cam, self.grab(cam), model, 3.0, fit.base_to_pixel(pred)[0],
+            m = self.find(cam, img, model, 3.0, fit.base_to_pixel(pred)[0],
                           centre_deg=getattr(self, "_img_sign", 1.0) * ang)
             if m is None:
                 res.verify_mm.append(float("inf"))
-                continue
+                return
             seen = fit.pixel_to_base([m.x, m.y])[0]
             res.verify_mm.append(float(np.linalg.norm(seen - pred)))
-        self.p.progress(f"{cam} verify", self.s.verify_poses, self.s.verify_poses)
+        self.visit(cam, poses, work, "verify")
 
     def _verdict(self, res: CameraResult) -> None:
         f, s = res.fit, self.s
