@@ -84,3 +84,39 @@ def test_a_hung_worker_is_a_vision_error_after_the_job_timeout_and_is_killed(tau
         assert ms and abs(ms[0].x - 505.0) < 0.3
     finally:
         pool.close()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            return "\nState:\tZ" not in fh.read()          # a zombie has exited
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="needs /proc")
+def test_workers_leave_when_the_cell_process_is_killed(tmp_path):
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    code = ("import sys, time\n"
+            "from controller.cell.match_pool import MatchPool\n"
+            "p = MatchPool(2); p.warm_up()\n"
+            "print(*[w.pid for w in p._executor()._processes.values()], flush=True)\n"
+            "time.sleep(60)\n")
+    root = Path(__file__).resolve().parents[1]
+    cell = subprocess.Popen([sys.executable, "-c", code], cwd=root, stdout=subprocess.PIPE,
+                            text=True, env=dict(os.environ, PYTHONPATH=str(root)))
+    try:
+        pids = [int(v) for v in cell.stdout.readline().split()]
+        assert len(pids) == 2 and all(_alive(p) for p in pids)
+        cell.kill()                                   # no shutdown, no atexit
+        cell.wait(timeout=10)
+        deadline = time.monotonic() + 10.0
+        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(_alive(p) for p in pids)
+    finally:
+        cell.kill()
+        cell.stdout.close()

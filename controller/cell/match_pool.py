@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import threading
 import time
 import uuid
@@ -42,9 +43,19 @@ _MODELS: dict[str, object] = {}
 _MODELS_MAX = 16
 
 
-def _init_worker() -> None:
+def _init_worker(parent_pid: int) -> None:
     import cv2
     cv2.setNumThreads(1)
+    # a worker holds both ends of its job queue, so it never sees the cell process die
+    # (kill -9, a crash): it watches its parent and leaves with it
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True,
+                     name="match-worker-parent-watch").start()
+
+
+def _watch_parent(parent_pid: int, period_s: float = 0.5) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(period_s)
+    os._exit(0)
 
 
 def _worker_find(key: str, model, image, kwargs: dict):
@@ -88,7 +99,7 @@ class MatchPool:
                 # their locks in whatever state they are
                 self._pool = ProcessPoolExecutor(
                     max_workers=self.workers, initializer=_init_worker,
-                    mp_context=multiprocessing.get_context("spawn"))
+                    initargs=(os.getpid(),), mp_context=multiprocessing.get_context("spawn"))
             return self._pool
 
     def warm_up(self) -> None:
