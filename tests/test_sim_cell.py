@@ -51,20 +51,8 @@ def test_urls_are_rewritten_to_real_loopback_devices(sim):
 
 
 def test_sim_camera_sees_the_plate_move_as_the_robot_truly_moves(sim, robot):
-    dp = sim.cfg["dp"]
-    feed, insp = _pose(dp["feed_pose"]), _pose(dp["inspection_pose"])
-    home = _pose(dp["home_pose"])
     cam = _cam(sim, "dp1")
-    robot.move_l(home, 1000, 4000)
-    target_view = cam.grab(5).image
-    up = Pose(feed.x_mm, feed.y_mm, feed.z_mm + 50, *feed.rotvec_rad)
-    robot.move_l(up, 1000, 4000)
-    robot.move_l(feed, 500, 4000)
-    robot.set_digital_out(0, True)
-    time.sleep(0.1)
-    robot.move_l(up, 1000, 4000)
-    out = Pose(insp.x_mm - 15, insp.y_mm - 15, insp.z_mm, *insp.rotvec_rad)  # corner over the fixture
-    robot.move_l(out, 1000, 4000)
+    target_view, out = _hold_plate_over_dp1(sim, robot, cam)   # corner over the fixture
     g0 = guess_plate_corner(cam.grab(5).image, target_view)
     true0 = sim.truth()["corners_px"]["dp1"]["plate"]
     robot.move_l(Pose(out.x_mm + 2.0, out.y_mm - 1.5, out.z_mm, *out.rotvec_rad), 200, 2000)
