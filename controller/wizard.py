@@ -162,7 +162,8 @@ class Wizard(DpSteps):
                  f"{self.dp['inspection_pose']} (mm, rotation vector deg)",
                  f"  pick a plate at the feed (approach {self.dp['approach_mm']} mm), mark = "
                  "its corner seen by each camera",
-                 f"  per camera: grid {s.grid_n}x{s.grid_rows or 'aspect'} over {region} ({s.margin_px:.0f} "
+                 f"  per camera: grid {s.grid_n}x{s.grid_rows or 'aspect'} over {region} "
+                 f"({s.margin_px:.0f} "
                  f"px margin), rotations +-{s.coarse_deg} deg about the tool, then "
                  f"{list(s.angles_deg)} deg about the mark at {s.rotate_points} grid points, "
                  f"{s.verify_poses} verification poses",

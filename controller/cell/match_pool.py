@@ -102,17 +102,22 @@ class MatchPool:
                     initargs=(os.getpid(),), mp_context=multiprocessing.get_context("spawn"))
             return self._pool
 
-    def warm_up(self) -> None:
-        """Start the workers now (each imports numpy and OpenCV, about a second)."""
+    def start(self) -> list:
+        """Start the workers now and return at once (each then imports numpy and OpenCV,
+        about a second); returns the futures of their first (empty) jobs."""
         if not self.workers:
-            return
-        try:
-            pool = self._executor()
-            for f in [pool.submit(_noop) for _ in range(self.workers)]:
-                f.result(timeout=60.0)
-        except (RuntimeError, BrokenProcessPool, FutureTimeout) as exc:
-            # closed meanwhile, or the workers would not start: the first locate says so
-            log.debug("corner-match workers not warmed up: %s", exc)
+            return []
+        pool = self._executor()
+        return [pool.submit(_noop) for _ in range(self.workers)]
+
+    def warm_up(self, timeout_s: float = 60.0) -> None:
+        """:meth:`start` and wait until every worker has answered."""
+        for f in self.start():
+            try:
+                f.result(timeout=timeout_s)
+            except (BrokenProcessPool, FutureTimeout) as exc:
+                # the workers would not start: the first locate says so
+                log.warning("corner-match workers not started: %s", exc)
 
     def _key(self, model) -> str:
         hit = self._keys.get(id(model))

@@ -27,7 +27,6 @@ from __future__ import annotations
 import itertools
 import logging
 import math
-import threading
 import time
 from dataclasses import replace
 
@@ -81,10 +80,8 @@ class DpRecipe(Recipe):
         return self._pool
 
     def warm_up(self, cfg: dict) -> None:
-        """Start the corner-match workers in a background thread (about a second each)."""
-        pool = self.matcher(cfg)
-        if pool.workers:
-            threading.Thread(target=pool.warm_up, daemon=True, name="dp-match-warm-up").start()
+        """Start the corner-match workers (they get ready in the background, ~1 s each)."""
+        self.matcher(cfg).start()
 
     def close(self) -> None:
         if self._pool is not None:

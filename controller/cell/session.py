@@ -61,6 +61,7 @@ class CellSession:
         self.cameras: CameraSet | None = None
         self.cyclelog: CycleLog | None = None
         self.controller: CellController | None = None
+        self._recipes: dict = {}
 
     def _open(self, kind: str, url: str, name: str, **options):
         dev = create_device(kind, url, name=name, key=f"{kind}.url", **options)
@@ -126,7 +127,7 @@ class CellSession:
     def close(self) -> None:
         if self.controller is not None:
             self.controller.stop()
-        for r in (getattr(self, "_recipes", None) or {}).values():
+        for r in self._recipes.values():
             r.close()
         if self.cameras is not None:
             self.cameras.close()
