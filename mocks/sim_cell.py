@@ -130,7 +130,10 @@ class SimCell:
         if _scheme(cfg["light"]["url"]) == "sim":
             self.light = _light_class()().start()
             self.light.on_level = self._forward_light
-            cfg["light"]["url"] = self.light.url
+            # the emulator tells the world each level before it replies (a loopback round
+            # trip a real controller does not make): 2 s, not the 0.5 s default, so a busy
+            # moment of the simulation is not taken for a mute light
+            cfg["light"]["url"] = self.light.url + "?timeout_s=2.0"
         self._start_world(cfg)
         self.world = WorldClient(self.world_address, timeout_s=10.0)
         for name, cam in cfg.get("cameras", {}).items():

@@ -253,7 +253,8 @@ def test_link_drop_raises_connection_error_and_reconnect_recovers(mode):
 @pytest.mark.parametrize("at", ["now", "command"])
 def test_link_drop_while_a_move_is_sent_is_fault_3_at_once_and_close_returns(at):
     """RELIABILITY bug 3: a link lost just before a move is sent ("now": the driver sees
-    the RTDE stream stop and sends nothing) or while it is being sent ("command": the
+    the RTDE stream stop and sends nothing, or sends into the silent link and abandons the
+    call at its deadline; the robot gets nothing either way) or while it is being sent ("command": the
     robot takes the move, its acknowledgement never arrives and ur_rtde's call never
     returns) is fault 3 within the driver's deadline, never a wedged driver: close()
     returns while the link is still down, and the driver works again once it is back."""
@@ -286,7 +287,11 @@ def test_link_drop_while_a_move_is_sent_is_fault_3_at_once_and_close_returns(at)
             robot.open()
             robot.move_l(START, 300.0, 1500.0)
             assert np.allclose(robot.tcp_pose().position_mm, START.position_mm, atol=1e-6)
-            assert robot.abandoned_calls == (1 if at == "command" else 0)
+            # "now": whether the driver saw the stream stop before it sent, or sent into the
+            # silent link and abandoned the call at its deadline, depends on when the last
+            # sample came; either way nothing moved (above) and the fault came in time
+            assert (robot.abandoned_calls == 1 if at == "command"
+                    else robot.abandoned_calls in (0, 1))
             assert robot.late_disconnects >= 1         # close() did not wait for the robot
         finally:
             robot.close()
