@@ -147,16 +147,16 @@ class MatchPool:
             raise VisionError(f"a corner-match worker process died ({exc}); the workers "
                               f"are restarted for the next locate") from None
         except FutureTimeout:
-            self._discard()
+            self._discard(kill=True)
             raise VisionError(f"a corner-match worker gave no answer in "
                               f"{self.job_timeout_s:.0f} s; the workers are restarted "
                               f"for the next locate") from None
 
-    def _discard(self) -> None:
+    def _discard(self, kill: bool = False) -> None:
         with self._lock:
             pool, self._pool = self._pool, None
         if pool is not None:
-            _shutdown(pool)
+            _shutdown(pool, kill)
 
     def close(self) -> None:
         """Stop the workers (idempotent; a later call starts them again)."""
@@ -164,12 +164,22 @@ class MatchPool:
         self._keys.clear()
 
 
-def _shutdown(pool: ProcessPoolExecutor) -> None:
+def _shutdown(pool: ProcessPoolExecutor, kill: bool = False, wait_s: float = 3.0) -> None:
+    """Stop ``pool``'s workers: killed at once when ``kill`` (a worker known to hang),
+    else asked to finish and killed only if they have not within ``wait_s``."""
     procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:          # a hung worker would keep shutdown waiting for ever
-        p.join(timeout=2.0)
-        if p.is_alive():
-            log.warning("corner-match worker %s did not stop; killing it", p.pid)
+    if kill:
+        for p in procs:
             p.kill()
-            p.join(timeout=2.0)
+    # shutdown(wait=True) waits for every worker: in a thread, so a hung one cannot hold
+    # the cell; it returns once the workers are gone
+    t = threading.Thread(target=pool.shutdown, kwargs={"wait": True, "cancel_futures": True},
+                         daemon=True, name="match-pool-shutdown")
+    t.start()
+    t.join(wait_s)
+    if t.is_alive():
+        for p in procs:
+            if p.is_alive():
+                log.warning("corner-match worker %s did not stop; killing it", p.pid)
+                p.kill()
+        t.join(wait_s)
