@@ -199,14 +199,7 @@ class Wizard(DpSteps):
 
     def grab(self, cam: str):
         """One image; a timeout or a corrupt frame is retried ``grab_retries`` times."""
-        from controller.errors import CameraTimeout, FrameError
-        for attempt in range(self.s.grab_retries + 1):
-            try:
-                return self.devs[cam].grab(self.s.grab_timeout_s).image
-            except (CameraTimeout, FrameError) as exc:
-                if attempt == self.s.grab_retries:
-                    raise
-                log.warning("%s: %s; grabbing again", cam, exc)
+        return self._retried(cam, lambda: self.devs[cam].grab(self.s.grab_timeout_s).image)
 
     def expose(self, cam: str):
         """Expose ``cam`` (retried as :meth:`grab`); returns a callable -> the image.
@@ -214,17 +207,20 @@ class Wizard(DpSteps):
         When this returns the robot may move: the camera has ended its exposure
         (:func:`controller.devices.base.expose`)."""
         from controller.devices.base import expose
+        fetch = self._retried(cam, lambda: expose(self.devs[cam], self.s.grab_timeout_s))
+        return lambda: fetch().image
+
+    def _retried(self, cam: str, take):
         from controller.errors import CameraTimeout, FrameError
         for attempt in range(self.s.grab_retries + 1):
             try:
-                fetch = expose(self.devs[cam], self.s.grab_timeout_s)
-                return lambda: fetch().image
+                return take()
             except (CameraTimeout, FrameError) as exc:
                 if attempt == self.s.grab_retries:
                     raise
                 log.warning("%s: %s; grabbing again", cam, exc)
 
-    def visit(self, cam: str, poses, work, label: str, speed: float | None = None) -> None:
+    def visit(self, cam: str, poses, work, label: str) -> None:
         """Move through ``poses``; at each, expose ``cam`` and call ``work(i, image, pose)``.
 
         Pipelined: after each exposure the robot is sent on to the next pose while the
@@ -249,7 +245,7 @@ class Wizard(DpSteps):
 
         for i, pose in enumerate(poses):
             self.p.progress(f"{cam} {label}", i, len(poses))
-            self.start_move(pose, speed)
+            self.start_move(pose)
             if pending is not None:
                 collect(pending)
             reported = self.finish_move()
@@ -257,7 +253,7 @@ class Wizard(DpSteps):
         if pending is not None:
             collect(pending)
         for i in lost:
-            reported = self.move(poses[i], speed)
+            reported = self.move(poses[i])
             work(i, self.grab(cam), reported)
         self.p.progress(f"{cam} {label}", len(poses), len(poses))
 

@@ -322,24 +322,23 @@ class DpRecipe(Recipe):
         # toward the module's edge while its corner position still fits the geometry; the
         # pose comes from the positions, and the locate after the correction (plate at its
         # goal, its edges 5 mm from the module's) must pass the angle check
+        def locate(fast=False):
+            return self._locate(ctx, "plate", "locate_plate", it, ctx.state["target"], radius,
+                                coarse=(it == 0), fast=fast)
         if it == 0:
             # over the whole field, first from one pyramid level more (a third of the
             # time); where that finds no corner pair fitting the product, at the usual
             # levels (docs/CONTROLLER.md, "Vision time")
             try:
-                plate, err, base = self._locate(ctx, "plate", "locate_plate", it,
-                                                ctx.state["target"], radius, coarse=True,
-                                                fast=True)
+                plate, err, base = locate(fast=True)
             except CycleNg as ng:
                 log.info("plate's first locate from the coarser level: %s; searching at the "
                          "usual levels", ng.message)
                 ctx.outcome.extra["first_locate_retries"] = \
                     ctx.outcome.extra.get("first_locate_retries", 0) + 1
-                plate, err, base = self._locate(ctx, "plate", "locate_plate", it,
-                                                ctx.state["target"], radius, coarse=True)
+                plate, err, base = locate()
         else:
-            plate, err, base = self._locate(ctx, "plate", "locate_plate", it,
-                                            ctx.state["target"], radius)
+            plate, err, base = locate()
         corners = [c["plate_corner_mm"] for c in pc["cameras"].values()]
         r = al.residual(plate, ctx.state["target"], corners)
         ctx.state["plate"] = plate
