@@ -1,12 +1,15 @@
 """Corner-matcher benchmark: the hybrid matcher against shape alone, NCC and LINE-2D.
 
     .venv/bin/python -m benchmarks.bench_corner [--quick] [--no-linemod]
-        [--validation-dir DIR] [--families easy,medium,hard,random,validation]
+        [--validation-dir DIR] [--families easy,medium,hard,random,heldout,validation]
 
 Families (benchmarks/corner_families.py): the first benchmark's rendered easy / medium /
 hard scenes, the randomized family (mocks/dp_family.py: background, films, contrast sign,
 lighting and noise new in every scene, taught from 4 teaching scenes with the issue's
-400x400 / 160x160 ROIs), and a validation folder named on the command line (its own
+400x400 / 160x160 ROIs), the held-out family (mocks/dp_heldout.py: physics of its own,
+real-image textures, one teaching image per camera; written before the matcher was run
+on it and never tuned against: the honest estimate of unseen performance), and a
+validation folder named on the command line (its own
 truth.json and teach ROIs).  The hybrid is taught and run through the command line
 (``cellctl vision teach-corner`` / ``find-corner --json``, in this process), so its
 ``ms`` is what find-corner reports; the shape-alone peer is the same model with
@@ -203,9 +206,9 @@ def run_timing(fam: cf.Family, tmpdir: str, n: int = 12) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="fewer scenes: 20+8 per old difficulty, 60+20 random")
+    ap.add_argument("--quick", action="store_true", help="fewer scenes: 20+8 per old difficulty, 60+20 random, 40+12 held-out")
     ap.add_argument("--no-linemod", action="store_true")
-    ap.add_argument("--families", default="easy,medium,hard,random,validation")
+    ap.add_argument("--families", default="easy,medium,hard,random,heldout,validation")
     ap.add_argument("--validation-dir", default=None, help="folder with truth.json (the validation family)")
     ap.add_argument("--external-dir", default=str(EXTERNAL),
                     help="the real images (shape_based_matching/, fastest_image_pattern_matching/)")
@@ -213,6 +216,8 @@ def main(argv=None) -> int:
     ap.add_argument("--negatives", type=int, default=None, help="negatives per old difficulty (default 40)")
     ap.add_argument("--random-positives", type=int, default=None, help="default 300")
     ap.add_argument("--random-negatives", type=int, default=None, help="default 100")
+    ap.add_argument("--heldout-positives", type=int, default=None, help="default 160")
+    ap.add_argument("--heldout-negatives", type=int, default=None, help="default 48")
     ap.add_argument("--no-write", action="store_true", help="print only, leave docs/ alone")
     args = ap.parse_args(argv)
     wanted = [f.strip() for f in args.families.split(",") if f.strip()]
@@ -220,11 +225,15 @@ def main(argv=None) -> int:
     n_pos, n_neg = args.positives or n_pos, args.negatives or n_neg
     r_pos, r_neg = (60, 20) if args.quick else (300, 100)
     r_pos, r_neg = args.random_positives or r_pos, args.random_negatives or r_neg
+    h_pos, h_neg = (40, 12) if args.quick else (160, 48)
+    h_pos, h_neg = args.heldout_positives or h_pos, args.heldout_negatives or h_neg
     fams = []
     if any(f in cf.OLD for f in wanted):
         fams += [f for f in cf.old_families(n_pos, n_neg) if f.name in wanted]
     if "random" in wanted:
         fams.append(cf.random_family(r_pos, r_neg))
+    if "heldout" in wanted:
+        fams.append(cf.heldout_family(h_pos, h_neg))
     if "validation" in wanted and args.validation_dir:
         fams.append(cf.validation_family(args.validation_dir))
     results = {}
@@ -234,7 +243,7 @@ def main(argv=None) -> int:
             per, info = run_family(fam, not args.no_linemod, tmpdir)
             results[fam.name] = (per, fam.n_pos, len(fam.items) - fam.n_pos, info)
             print("\n".join(_family_md(fam.name, per, *results[fam.name][1:])), flush=True)
-        timing = {f.name: run_timing(f, tmpdir) for f in fams if f.name in ("random", "validation")}
+        timing = {f.name: run_timing(f, tmpdir) for f in fams if f.name in ("random", "heldout", "validation")}
     ext_dir = Path(args.external_dir)
     ext, ext2 = run_external(ext_dir), run_external_corner(ext_dir)
     load = os.getloadavg()[0]

@@ -7,6 +7,9 @@
   contract says (a 400x400 shape ROI centred on the corner, the 160x160 surface ROI from
   +20 to +180 px inside), from several teaching scenes, each used on its share of the
   find scenes.
+* ``heldout``: the held-out family (:mod:`mocks.dp_heldout`: physics of its own, real-image
+  textures from ``tests/data/external``), one teaching image per camera with the issue's
+  ROIs, its scenes taken with the same camera.  Never tuned against: the honest estimate.
 * ``validation``: a folder with ``truth.json`` and PNGs (the independent generator's
   scenes; named on the command line, never read by default), taught with its own ROIs.
 
@@ -27,6 +30,7 @@ import cv2
 import numpy as np
 
 from benchmarks.report import ROOT
+from mocks import dp_heldout
 from mocks.dp_family import family_scene, family_teach_scene, issue_rois
 from mocks.dp_scene import random_dp_scene, render_dp_scene, teaching_dp_scene
 from vision.corner import corner_rois
@@ -108,6 +112,50 @@ def random_family(n_pos: int, n_neg: int, n_teach: int = 4, seed: int = 11) -> F
         truth = (sc.plate.x_px, sc.plate.y_px, sc.plate.angle_deg) if pos else None
         fam.items.append((_png(sc, "random"), truth, i % n_teach))
         fam.scenes.append(sc)
+    return fam
+
+
+PHOTOS = (ROOT / "tests" / "data" / "external" / "fastest_image_pattern_matching" / "Src6.jpg",
+          ROOT / "tests" / "data" / "external" / "shape_based_matching" / "case1" / "train.png")
+
+
+def _heldout_png(seed, cam, photos, positive, plate=None, teach=False):
+    """Render a held-out scene to a cached PNG; (path, truth)."""
+    d = CACHE / "heldout"
+    d.mkdir(parents=True, exist_ok=True)
+    key = hashlib.sha1(repr((dp_heldout.VERSION, seed, cam, positive, plate, teach,
+                             [p.shape for p in photos])).encode()).hexdigest()[:16]
+    path, meta = d / f"{key}.png", d / f"{key}.json"
+    if not (path.exists() and meta.exists()):
+        img, truth = dp_heldout.heldout_scene(seed, cam, photos, positive, plate, teach)
+        tmp = path.with_suffix(".tmp.png")
+        cv2.imwrite(str(tmp), img)
+        tmp.replace(path)
+        meta.write_text(json.dumps(None if truth is None else [float(v) for v in truth]))
+    t = json.loads(meta.read_text())
+    return str(path), (None if t is None else tuple(t))
+
+
+def heldout_family(n_pos: int, n_neg: int, n_cam: int = 4, seed: int = 31) -> Family:
+    """The held-out family: ``n_cam`` cameras, each with one teaching image (the plate near
+    the middle of the view at angle 0, the operator's exact click, the issue's ROIs) and
+    its share of the scenes; truth angles relative to the teaching image's (both after
+    the perspective)."""
+    photos = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in PHOTOS]
+    photos = [p for p in photos if p is not None]
+    rng = np.random.default_rng(seed)
+    fam = Family("heldout")
+    for k in range(n_cam):
+        cam = dp_heldout.draw_camera(rng)
+        plate = (float(rng.uniform(0.4, 0.55) * dp_heldout.WIDTH), float(rng.uniform(0.4, 0.55) * dp_heldout.HEIGHT), 0.0)
+        path, (tx, ty, ta) = _heldout_png(int(rng.integers(2 ** 31 - 1)), cam, photos, True, plate, True)
+        sh, su = issue_rois((tx, ty))
+        fam.teach.append(Teach(path, (tx, ty), sh, su, ta))
+        kinds = [True] * (n_pos // n_cam + (k < n_pos % n_cam)) + [False] * (n_neg // n_cam + (k < n_neg % n_cam))
+        rng.shuffle(kinds)
+        for pos in kinds:
+            path, truth = _heldout_png(int(rng.integers(2 ** 31 - 1)), cam, photos, pos)
+            fam.items.append((path, None if truth is None else (truth[0], truth[1], truth[2] - ta), k))
     return fam
 
 

@@ -48,3 +48,19 @@ def test_teaching_scene_keeps_film_edges_away_from_the_plate_edges():
 def test_unknown_difficulty_is_refused():
     with pytest.raises(ValueError):
         random_dp_scene(np.random.default_rng(7), "extreme")
+
+
+def test_heldout_scene_is_deterministic_and_its_plate_edge_lies_at_the_truth():
+    from mocks.dp_heldout import Camera, heldout_scene
+    cam = Camera(seed=3)
+    photo = np.random.default_rng(7).integers(0, 255, (120, 160)).astype(np.uint8)
+    img, truth = heldout_scene(5, cam, [photo], True, plate=(200.0, 150.0, 0.0), width=480, height=360)
+    again, _ = heldout_scene(5, cam, [photo], True, plate=(200.0, 150.0, 0.0), width=480, height=360)
+    neg, none = heldout_scene(5, cam, [photo], False, plate=(200.0, 150.0, 0.0), width=480, height=360)
+    assert img.shape == (360, 480) and img.dtype == np.uint8 and np.array_equal(img, again)
+    assert none is None and not np.array_equal(img, neg)
+    x, y, a = truth
+    assert abs(x - 200) < 3 and abs(y - 150) < 3 and abs(a) < 0.5   # a few tenths of skew at most
+    # the plate changes the image inside its corner, not far outside it
+    d = np.abs(img.astype(float) - neg)
+    assert d[int(y) + 20:int(y) + 120, int(x) + 20:int(x) + 120].mean() > d[:int(y) - 60, :int(x) - 60].mean()
