@@ -126,3 +126,26 @@ def test_a_plate_whose_edge_runs_beside_a_sharp_film_edge_is_found_not_the_film(
     m = find_corner(model, render_dp_scene(scene), angle_range_deg=(-5, 5), min_score=0)
     assert math.hypot(m.x - moved.x_px, m.y - moved.y_px) < 1.0
     assert m.score >= 0.7
+
+
+def test_arm_without_a_straight_line_is_left_as_taught_without_a_warning():
+    """An arm whose edge points lie on two parallel lines (a bevel beside the edge) has no
+    point near its one robust line: it is left alone, with no 'Mean of empty slice'."""
+    import warnings
+
+    from vision.corner.teach_edges import straighten
+    sc = DpScene(blm=CornerPose(500, 400, 0.0), plate=CornerPose(900.3, 700.6, 0.4), noise_sigma=2.0, seed=3)
+    img = render_dp_scene(sc)
+    model = teach_corner(img, (900.3, 700.6), (700, 500, 1100, 900), (920, 720, 1080, 880), straight_edges=False)
+    lab = model.arms(dirs=model.dirs_xy)
+    ax = model.arm_axes()[0]
+    n0 = np.array([math.cos(ax), math.sin(ax)], np.float32)
+    sel = np.flatnonzero(lab == 0)
+    pts = model.points_xy.copy()
+    pts[sel] += np.where(np.arange(len(sel)) % 2 == 0, 4.0, -4.0).astype(np.float32)[:, None] * n0
+    model.points_xy = pts
+    model._cache.clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        straighten(model, img)
+    assert np.array_equal(model.points_xy[sel], pts[sel])

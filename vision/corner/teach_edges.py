@@ -37,6 +37,7 @@ HALF_PX = 16.0    # gray profile from -HALF_PX to +HALF_PX across the edge
 STEP_PX = 0.5
 OUT_BAND_PX = 8.0  # width of the outside band whose mean is the outside level
 IN_BAND_PX = 6.0
+MIN_ON_LINE = 12  # points on an arm's straight line needed to move that arm
 
 
 def fit_line(p: np.ndarray, n0: np.ndarray, w0: np.ndarray | None = None, iters: int = 6,
@@ -160,6 +161,13 @@ def straighten(model, gray: np.ndarray, max_resid_px: float = 1.5) -> int:
             continue
         sel, n, d, r = fk
         ok = np.abs(r) <= max_resid_px
+        if ok.sum() < MIN_ON_LINE:
+            # the arm's points do not lie on one straight line (two parallel edges such as
+            # a bevel and the plate's edge, a curved or broken edge): there is no line to
+            # put them on, so they stay as taught
+            log.info("arm %d: only %d of %d edge points within %.1f px of its straight line; "
+                     "left as taught", k, int(ok.sum()), len(sel), max_resid_px)
+            continue
         idx = sel[ok]
         on_line = pts[idx] - r[ok][:, None] * n[None, :]
         tdir = np.array([-n[1], n[0]])
