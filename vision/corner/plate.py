@@ -150,7 +150,11 @@ def spectral_peak(pyr, origin, e1, e2, a0: float, a1: float, size_max: int = 128
     A periodic texture (prism lines, a dot grid) puts its energy into a few frequencies:
     hundreds of times the noise there, while over a whole band it may add only a little.
     White noise gives ratios of about 10 at most; a diffuser shows no periodic pattern
-    (its diffusion erases the pitch of anything under it)."""
+    (its diffusion erases the pitch of anything under it).  What a diffuser does show, an
+    edge under it diffused into a ramp, puts its energy on a line through zero frequency,
+    falling with the frequency: the 5 x 5 median beside that line is the noise, so a peak
+    must also stand above the spectrum RADIAL_STEP bins nearer zero in its own direction
+    (a periodic texture's peak does, a ramp's falling line does not)."""
     f = 2.0 ** level
     n = int((a1 - a0) / f)
     size = 1 << int(math.floor(math.log2(max(min(n, size_max), 1))))
@@ -161,24 +165,29 @@ def spectral_peak(pyr, origin, e1, e2, a0: float, a1: float, size_max: int = 128
     M = np.array([[e1[0], e2[0], t[0]], [e1[1], e2[1], t[1]]], np.float32)
     patch = cv2.warpAffine(img, M, (size, size), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                            borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    w, use = _spectral_tools(size)
+    w, use, inner = _spectral_tools(size)
     patch -= float(patch.mean())
     dft = cv2.dft(patch * w, flags=cv2.DFT_COMPLEX_OUTPUT)
     spec = np.fft.fftshift(dft[..., 0] ** 2 + dft[..., 1] ** 2)
-    local = cv2.medianBlur(spec, 5)
-    ratio = spec[use] / np.maximum(local[use], 1e-6 * float(spec.mean()) + 1e-12)
+    local = np.maximum(cv2.medianBlur(spec, 5)[use], spec[inner])
+    ratio = spec[use] / np.maximum(local, 1e-6 * float(spec.mean()) + 1e-12)
     return float(ratio.max())
 
 
 @functools.lru_cache(maxsize=4)
 def _spectral_tools(size: int):
     """(2-D Hann window, mask of the frequencies searched: periods 2 to size / 3 px, one
-    half-plane) for a size x size spectrum (zero frequency at the centre)."""
+    half-plane, and for each of them the index of the frequency RADIAL_STEP bins nearer
+    zero in the same direction) for a size x size spectrum (zero frequency at the centre)."""
     h = np.hanning(size).astype(np.float32)
     yy, xx = np.mgrid[0:size, 0:size]
     c = size // 2
     r = np.hypot(xx - c, yy - c)
-    return np.outer(h, h), (r >= 3.0) & ((yy > c) | ((yy == c) & (xx > c)))
+    use = (r >= 3.0) & ((yy > c) | ((yy == c) & (xx > c)))
+    f = np.maximum(r[use] - RADIAL_STEP, 1.0) / r[use]
+    iy = np.clip(np.rint(c + (yy[use] - c) * f), 0, size - 1).astype(int)
+    ix = np.clip(np.rint(c + (xx[use] - c) * f), 0, size - 1).astype(int)
+    return np.outer(h, h), use, (iy, ix)
 
 
 def _block_coherence(patch, ok, nbs: int, q: int) -> np.ndarray:
@@ -203,6 +212,7 @@ FINE = (0, 1, 2)     # 1-4 px: a plate is its noise there, nothing else
 COARSE = (3,)        # 8 px: a plate's own cloudiness and what lies under it, diffused
 MIN_COARSE_FAR_PX = 100.0   # the coarse test needs an interior taught at least this deep
 COARSE_NEAR_PX = 32.0   # the coarse region starts this far beyond the fine one (the edge's reach)
+RADIAL_STEP = 3.0   # bins: beyond the Hann window's main lobe (2 bins)
 PEAK_RATIO = 40.0    # a spectral peak this many times its surroundings: a periodic texture
 COHERENCE_NOISE = 4.0    # the coherence of noise's blocks stays below this / sqrt(samples)
 COHERENCE_MARGIN = 0.1   # and the taught plate's worst block's, plus this
