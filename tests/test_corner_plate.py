@@ -79,3 +79,11 @@ def test_white_noise_band_ratios_are_one_at_every_level():
     assert sig == pytest.approx(2.0, rel=0.05)
     for k, e in fine["energy"].items():
         assert e / (20.0 * (sig / 2 ** k) ** 2) == pytest.approx(1.0, abs=0.12)
+
+
+def test_an_edge_diffused_under_the_plate_is_no_periodic_texture(model):
+    """A step under the plate, diffused into a ramp across the interior, puts its energy on
+    a falling line through zero frequency: not a spectral peak."""
+    rng = np.random.default_rng(17)
+    under = lambda x, y: 40.0 / (1 + np.exp(-(x - CORNER[0] - 120) / 20.0))   # 40 gray, ~80 px wide
+    assert _score(model, _corner_image(rng, noise=1.0, texture=under)) > 0.9

@@ -153,8 +153,10 @@ def spectral_peak(pyr, origin, e1, e2, a0: float, a1: float, size_max: int = 128
     (its diffusion erases the pitch of anything under it).  What a diffuser does show, an
     edge under it diffused into a ramp, puts its energy on a line through zero frequency,
     falling with the frequency: the 5 x 5 median beside that line is the noise, so a peak
-    must also stand above the spectrum RADIAL_STEP bins nearer zero in its own direction
-    (a periodic texture's peak does, a ramp's falling line does not)."""
+    must also stand above the geometric mean of the spectrum RADIAL_STEP bins nearer zero
+    and farther out in its own direction (a power law's or a Gaussian's falling line does
+    not; a periodic texture's peak does, also where its lines run along an edge and its
+    peak lies on that edge's line)."""
     f = 2.0 ** level
     n = int((a1 - a0) / f)
     size = 1 << int(math.floor(math.log2(max(min(n, size_max), 1))))
@@ -165,11 +167,11 @@ def spectral_peak(pyr, origin, e1, e2, a0: float, a1: float, size_max: int = 128
     M = np.array([[e1[0], e2[0], t[0]], [e1[1], e2[1], t[1]]], np.float32)
     patch = cv2.warpAffine(img, M, (size, size), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
                            borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    w, use, inner = _spectral_tools(size)
+    w, use, inner, outer = _spectral_tools(size)
     patch -= float(patch.mean())
     dft = cv2.dft(patch * w, flags=cv2.DFT_COMPLEX_OUTPUT)
     spec = np.fft.fftshift(dft[..., 0] ** 2 + dft[..., 1] ** 2)
-    local = np.maximum(cv2.medianBlur(spec, 5)[use], spec[inner])
+    local = np.maximum(cv2.medianBlur(spec, 5)[use], np.sqrt(spec[inner] * spec[outer]))
     ratio = spec[use] / np.maximum(local, 1e-6 * float(spec.mean()) + 1e-12)
     return float(ratio.max())
 
@@ -177,17 +179,18 @@ def spectral_peak(pyr, origin, e1, e2, a0: float, a1: float, size_max: int = 128
 @functools.lru_cache(maxsize=4)
 def _spectral_tools(size: int):
     """(2-D Hann window, mask of the frequencies searched: periods 2 to size / 3 px, one
-    half-plane, and for each of them the index of the frequency RADIAL_STEP bins nearer
-    zero in the same direction) for a size x size spectrum (zero frequency at the centre)."""
+    half-plane, and for each of them the indices of the frequencies RADIAL_STEP bins nearer
+    zero and farther out in the same direction) for a size x size spectrum (zero frequency at the centre)."""
     h = np.hanning(size).astype(np.float32)
     yy, xx = np.mgrid[0:size, 0:size]
     c = size // 2
     r = np.hypot(xx - c, yy - c)
     use = (r >= 3.0) & ((yy > c) | ((yy == c) & (xx > c)))
-    f = np.maximum(r[use] - RADIAL_STEP, 1.0) / r[use]
-    iy = np.clip(np.rint(c + (yy[use] - c) * f), 0, size - 1).astype(int)
-    ix = np.clip(np.rint(c + (xx[use] - c) * f), 0, size - 1).astype(int)
-    return np.outer(h, h), use, (iy, ix)
+    def along(dr):
+        f = np.maximum(r[use] + dr, 1.0) / r[use]
+        return (np.clip(np.rint(c + (yy[use] - c) * f), 0, size - 1).astype(int),
+                np.clip(np.rint(c + (xx[use] - c) * f), 0, size - 1).astype(int))
+    return np.outer(h, h), use, along(-RADIAL_STEP), along(RADIAL_STEP)
 
 
 def _block_coherence(patch, ok, nbs: int, q: int) -> np.ndarray:
