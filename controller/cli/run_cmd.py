@@ -231,6 +231,18 @@ def run(args) -> int:
             signal.signal(signal.SIGTERM, old_term)
 
 
+#: how long the end of a run waits for the PLC's FAULT_RESET of a last faulted cycle: the
+#: emulated PLC resets after its own delay (0.5 s by default, longer under load); a line
+#: PLC resets by its own logic or an operator's button, typically within a few seconds.
+#: Past the wait the run ends and says "cell left FAULTED" (the fault stays on the PLC).
+FAULT_RESET_WAIT_S = {"emulated": 8.0, "external": 3.0}
+
+
+def _fault_reset_wait_s(sim) -> float:
+    return FAULT_RESET_WAIT_S["emulated" if (sim is not None and sim.plc is not None)
+                              else "external"]
+
+
 def _run(args, cfg, sim, plan) -> int:
     from controller.cell.runner import CellRun, summary
     run_ = CellRun(cfg, sim=sim, cycles=args.cycles, inject=plan, products=(args.product,),
@@ -260,8 +272,7 @@ def _run(args, cfg, sim, plan) -> int:
                 except KeyboardInterrupt as exc:
                     interrupted = "SIGTERM" if isinstance(exc, _Terminated) else "Ctrl-C"
                 if not interrupted:   # give the PLC's FAULT_RESET a moment after the last cycle
-                    run_.wait_fault_cleared(8.0 if (sim is not None and sim.plc is not None)
-                                            else 0.5)
+                    run_.wait_fault_cleared(_fault_reset_wait_s(sim))
                 # the cycle in progress completes its handshake, READY/AUTO drop, the
                 # heartbeat stops, the devices close; a second Ctrl-C / SIGTERM stops at once
                 run_.finish(on_record)
