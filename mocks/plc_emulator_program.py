@@ -19,6 +19,10 @@ log = logging.getLogger(__name__)
 #: one-shot nonsense writes (:meth:`FaultInjector.arm_nonsense`)
 NONSENSE_KINDS = ("random", "unknown-recipe", "unknown-product", "req-while-busy",
                   "ack-without-done", "wrong-seq")
+#: how long a "req-while-busy" glitch holds CYCLE_REQ low before its new edge: long
+#: enough for a master polling every 20 ms to see the drop even when it is late (one
+#: scan is not: a polled signal shorter than the poll period may fall between reads)
+GLITCH_HOLD_S = 0.2
 #: faults that :meth:`FaultInjector.arm_at_cycle` fires when a cycle goes BUSY
 CYCLE_FAULT_KINDS = ("heartbeat-stop", "drop") + NONSENSE_KINDS
 
@@ -85,7 +89,7 @@ class PlcProgram:
         self.outcome = "ok"
         self.reset_state = "wait_delay"
         self.t_reset = 0.0
-        self.glitch = None
+        self.glitch, self.t_glitch = None, 0.0
 
     def run(self) -> None:
         next_hb = time.monotonic()
@@ -235,8 +239,8 @@ class PlcProgram:
     def _wait_done(self, rep: pm.CellReport, now: float) -> None:
         if self.glitch == "drop_req":
             self._bits(off=pm.Cmd.CYCLE_REQ)
-            self.glitch = "raise_req"
-        elif self.glitch == "raise_req":
+            self.glitch, self.t_glitch = "raise_req", now
+        elif self.glitch == "raise_req" and now - self.t_glitch >= GLITCH_HOLD_S:
             self._bits(on=pm.Cmd.CYCLE_REQ)
             self.glitch = None
             self.rec.notes.append("nonsense: new CYCLE_REQ edge while busy")

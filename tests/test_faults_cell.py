@@ -79,7 +79,7 @@ class Cell:
         ev = self.ctl.events()
         return ev[ev.index(last) + 1:] if last in ev else ev
 
-    def idle(self, timeout_s: float = 20.0, hold_plc: bool = False) -> None:
+    def idle(self, timeout_s: float = 90.0, hold_plc: bool = False) -> None:
         """Wait until the cell is between cycles and clear the report queue.
 
         ``hold_plc=True`` keeps the PLC emulator from requesting the next cycle until
@@ -96,6 +96,10 @@ class Cell:
             if between and (not hold_plc or self.delivered >= plc.cycles_requested):
                 break
             time.sleep(0.02)
+        else:   # a report still to come would be taken for the next cycle's
+            c = self.controller
+            raise AssertionError(f"cell not between cycles within {timeout_s} s (cell {c.state}, "
+                                 f"{self.delivered} reports of {plc.cycles_requested} requested)")
         self.drain()
 
 
