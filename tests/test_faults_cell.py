@@ -185,6 +185,11 @@ def test_heartbeat_loss_mid_move_holds_motion_fault_1_then_recovers(cell):
         # motion held: the robot decelerates to a stop and is told nothing more while the
         # PLC heartbeat is stale, even when the PLC pulses FAULT_RESET
         last = cell.ctl.events()[-1]
+        # the worker stops the robot at its next motion poll and ends; Aborted follows it
+        deadline = time.monotonic() + 30.0
+        while cell.controller.state != "Aborted":
+            assert time.monotonic() < deadline, cell.controller.state
+            time.sleep(0.02)
         cell.wait_state(lambda s: not s["moving"], timeout_s=20.0, what="robot stopped")
         p0 = cell.ctl.state()["tcp_pose"]
         deadline = time.monotonic() + 30.0

@@ -9,7 +9,9 @@ asynchronously and polled every ``poll_s`` (5 ms) against the cancel token
 and the robot's safety state, so a fault, a STOP or a protective stop stops
 the robot within one PLC poll period:
 
-* cancel (fault/abort): ``robot.stop()`` then :class:`CycleCancelled`;
+* cancel (fault/abort): ``robot.stop()`` then :class:`CycleCancelled`; a
+  command is sent only under :meth:`CancelToken.sending`, so none leaves once
+  the loop's ``cancel()`` has returned;
 * hold (STOP): ``robot.stop()``, park until released, re-send the same target;
 * protective/emergency stop seen: :class:`~cellctl.errors.RobotStopped`
   (fault 2); nothing more is commanded.  The vacuum is never switched off by
@@ -158,9 +160,9 @@ class Motion:
             self.move_l(target, approach_speed_mm_s, accel_mm_s2, what=f"{what} descend")
 
     def vacuum(self, on: bool, settle_s: float = 0.0) -> None:
-        self.token.check()
         t0 = time.monotonic()
-        self.robot.set_digital_out(self.vacuum_do, bool(on))
+        with self.token.sending():      # the gripper is not switched after a fault's cancel
+            self.robot.set_digital_out(self.vacuum_do, bool(on))
         self.token.sleep(settle_s)
         self.dwell_s += time.monotonic() - t0
 
@@ -175,9 +177,9 @@ class Motion:
 
     # -- internals -------------------------------------------------------------------------
     def _send(self, target: Pose, speed: float, accel: float) -> None:
-        self.token.check()
         self.check_robot()
-        self.robot.move_l(target, speed, accel, asynchronous=True)
+        with self.token.sending():      # no move leaves after a fault's cancel
+            self.robot.move_l(target, speed, accel, asynchronous=True)
         self.moves_sent += 1
 
     def _arrived(self, target: Pose) -> bool:

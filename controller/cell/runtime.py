@@ -10,6 +10,7 @@ the step waits at :meth:`CancelToken.checkpoint` until ``release_hold()``).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -17,6 +18,10 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 log = logging.getLogger(__name__)
+
+#: the longest cancel() waits for a motion command being sent (the driver's own call
+#: deadline bounds a send; past this the flag is set anyway and the worker's poll stops it)
+GATE_WAIT_S = 2.0
 
 
 class CycleNg(Exception):
@@ -40,13 +45,24 @@ class CancelToken:
         self._hold = threading.Event()
         self._held = threading.Event()
         self._wake = threading.Event()
+        # held by the worker while it checks the token and sends a motion command, and
+        # by cancel(): once cancel() returns, no new motion command leaves the worker (a
+        # check followed by a send is otherwise a window in which a fault is missed)
+        self._gate = threading.Lock()
         self.reason = ""
 
     # -- loop side ---------------------------------------------------------------------
     def cancel(self, reason: str) -> None:
-        self.reason = reason
-        self._cancel.set()
-        self._wake.set()
+        got = self._gate.acquire(timeout=GATE_WAIT_S)   # a send is one short request
+        try:
+            self.reason = reason
+            self._cancel.set()
+            self._wake.set()
+        finally:
+            if got:
+                self._gate.release()
+        if not got:
+            log.error("cancel: a motion command still being sent after %.1f s", GATE_WAIT_S)
 
     def request_hold(self) -> None:
         self._hold.set()
@@ -74,6 +90,15 @@ class CancelToken:
         """Raise :class:`CycleCancelled` if the loop cancelled the job."""
         if self._cancel.is_set():
             raise CycleCancelled(self.reason or "cancelled")
+
+    @contextlib.contextmanager
+    def sending(self):
+        """Around a motion command: raise :class:`CycleCancelled` if cancelled, and keep
+        :meth:`cancel` waiting until the command is out (then the worker's next poll
+        stops it), so a command is never sent after the cancel."""
+        with self._gate:
+            self.check()
+            yield
 
     def checkpoint(self) -> None:
         """Between steps: raise if cancelled; park here while a hold is requested."""
