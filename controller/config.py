@@ -261,7 +261,7 @@ SCHEMA: dict[str, Any] = {
         "port": Field("int", 8080, min=0, max=65535),
         "view": Field("str", "loopback", choices=("loopback", "open", "login"),
                       doc="who may view without a login"),
-        "preview_hz": Field("float", 5.0, min=0, max=30, doc="live view frames per camera"),
+        "preview_hz": Field("float", 8.0, min=0, max=30, doc="live view frames per camera"),
         "session_minutes": Field("float", 480.0, min=1, max=10080),
         "login_attempts": Field("int", 5, min=1, max=100),
         "login_window_s": Field("float", 60.0, min=1, max=3600),

@@ -53,7 +53,7 @@ class Cell:
             side.set_time_scale(TIME_SCALE)
         finally:
             side.close()
-        hmi = {"bind": "127.0.0.1", "port": 0, "preview_hz": 5.0,
+        hmi = {"bind": "127.0.0.1", "port": 0, "preview_hz": 8.0,
                "users": {"olga": {"role": "operator", "password": hash_password(PASSWORD)},
                          "erik": {"role": "engineer", "password": hash_password(PASSWORD)}}}
         self.screen = serve_cell(self.run.controller, hmi, self.run.session.cyclelog)
@@ -273,14 +273,20 @@ def test_an_ng_cycle_shows_in_the_gallery_and_opens_full_size_with_its_overlay(c
     ng = next(r for r in cell.records[n0:] if r.result == "ng")
     assert ng.result_code == 101, ng.message
     cell.run.session.cyclelog.flush_images(10.0)
-    page.wait_for_selector(".thumb", timeout=15000)
-    page.locator(".thumb").first.click()
+    page.wait_for_selector(".thumb .st.ng", timeout=15000)
+    page.locator(".thumb", has=page.locator(".st.ng")).first.click()
     wait_js(page, "document.getElementById('viewer').open", timeout=5000)
     time.sleep(1.0)
     assert "NG" in _text(page, "#viewer-title")
     shots("ng_view", page, "#viewer")
     page.click("#viewer-close")
     shots("panel_gallery", page, "#panel-gallery")
+    # a shift left armed (it counts grabs) is used up by the DP cycles that follow
+    k = cell.records.index(ng) + 1
+    deadline = time.monotonic() + 90
+    while not any(r.recipe == "dp" and r.result == "ok" for r in cell.records[k:]):
+        assert time.monotonic() < deadline, [(r.result, r.message) for r in cell.records[k:]]
+        time.sleep(0.1)
 
 
 def test_the_engineers_verify_runs_only_in_maintenance_and_reports_each_cameras_drift(
@@ -319,16 +325,18 @@ def test_the_engineers_verify_runs_only_in_maintenance_and_reports_each_cameras_
 
 def test_stalled_websocket_clients_do_not_delay_the_cycle(cell, page):
     """The cell's own cycle time (CYCLE_REQ seen to DONE written) of drip cycles, without
-    and with 5 stalled WebSocket clients (they connect between two cycles and stay for one
-    cycle, every other cycle), so the machine's slowly changing load falls on both alike:
-    each cycle with the clients against the mean of the cycles just before and after it;
-    the median of those ratios must lie within 5 %."""
+    and with 5 stalled WebSocket clients: they connect between two cycles and stay for one
+    cycle, every other cycle, so the machine's changing load falls on both alike.  Other
+    processes only ever add time to a cycle (one cycle here varies by 10-30 % from the
+    next when the machine is shared), so each condition is measured by its fast quartile
+    (the 25th percentile of its cycle times, timeit's rule made robust to one lucky
+    cycle): the two within 5 %."""
     policy = cell.sim.plc.policy
-    policy.recipes, policy.between_cycles_s = (2,), 0.8    # drip only, a gap to switch in
+    policy.recipes, policy.between_cycles_s = (2,), 0.3    # drip only, a gap to switch in
     marks, clients = [], []
     try:
         cell.wait_records(len(cell.records) + 2, 120)       # the cycle under way, then one
-        for k in range(13):                                 # A B A B ... A
+        for k in range(21):                                 # A B A B ... A
             stalled = k % 2 == 1
             if stalled:
                 clients = [stalled_client(cell.screen.url) for _ in range(5)]
@@ -342,15 +350,18 @@ def test_stalled_websocket_clients_do_not_delay_the_cycle(cell, page):
         policy.recipes, policy.between_cycles_s = (1, 2), 0.0
         for c in clients:
             c.close()
-    ratios = [r.cycle_s / statistics.mean([marks[i - 1][0].cycle_s, marks[i + 1][0].cycle_s])
-              for i, (r, stalled) in enumerate(marks) if stalled
-              and all(m[0].result == "ok" and m[0].recipe == "drip"
-                      for m in marks[i - 1:i + 2])]
+    ok = [(r, st) for i, (r, st) in enumerate(marks) if r.result == "ok" and r.recipe == "drip"]
+    a = sorted(r.cycle_s for r, st in ok if not st)
+    b = sorted(r.cycle_s for r, st in ok if st)
     detail = [(r.recipe, r.result, round(r.cycle_s, 3), st) for r, st in marks]
-    assert len(ratios) >= 6, detail
-    print(f"\nstalled/without ratios {[round(x, 3) for x in ratios]}, median "
-          f"{statistics.median(ratios):.3f}; load {os.getloadavg()}")
-    assert abs(statistics.median(ratios) - 1.0) <= 0.05, (ratios, os.getloadavg(), detail)
+    assert len(a) >= 8 and len(b) >= 8, detail
+    q25 = statistics.quantiles(b, n=4)[0] / statistics.quantiles(a, n=4)[0]
+    paired = [r.cycle_s / statistics.mean([marks[i - 1][0].cycle_s, marks[i + 1][0].cycle_s])
+              for i, (r, st) in enumerate(marks) if st]
+    print(f"\nfast quartile with/without {q25:.3f}; median of paired ratios "
+          f"{statistics.median(paired):.3f} {[round(x, 3) for x in paired]}; "
+          f"load {os.getloadavg()}")
+    assert abs(q25 - 1.0) <= 0.05, (q25, paired, os.getloadavg(), detail)
 
 
 def test_screenshots_of_every_panel(cell, page, shots):

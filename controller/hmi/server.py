@@ -154,7 +154,7 @@ class HmiServer:
         self.camera_names = sorted(controller.cameras.cameras) if controller.cameras else []
         self.clients = Clients()
         self.live = LiveView(controller.cameras, controller.observers,
-                             float(hmi.get("preview_hz", 5.0)))
+                             float(hmi.get("preview_hz", 8.0)))
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="hmi")
         self._jpegs: dict[tuple, tuple[int, bytes, float]] = {}
         self._sock: socket.socket | None = None
@@ -259,9 +259,13 @@ class HmiServer:
         sent: dict[tuple[str, bool], int] = {}
         last_state, next_state = "", 0.0
         while True:
+            t0 = time.monotonic()
             try:
-                for cam, (live_seq, insp_seq) in self.status.frame_seqs().items():
-                    for inspected, seq in ((False, live_seq), (True, insp_seq)):
+                seqs = self.status.frame_seqs()
+                # the small live frames first: a large inspected one never delays them
+                for inspected in (False, True):
+                    for cam, both in seqs.items():
+                        seq = both[1] if inspected else both[0]
                         if seq and sent.get((cam, inspected)) != seq:
                             sent[(cam, inspected)] = seq
                             msg = await self.run(self._frame_message, cam, inspected)
@@ -270,8 +274,7 @@ class HmiServer:
                 now = time.monotonic()
                 if now >= next_state:
                     next_state = now + STATE_S
-                    text = json.dumps({"type": "state", **self.snapshot()}, default=str,
-                                      separators=(",", ":"))
+                    text = await self.run(self._state_text)
                     if text != last_state:
                         last_state = text
                         self.clients.offer("state", text)
@@ -279,7 +282,11 @@ class HmiServer:
                 raise
             except Exception:  # the pump must go on (a bad frame, a closed log)
                 log.exception("operator screen pump")
-            await asyncio.sleep(PUMP_S)
+            await asyncio.sleep(max(0.01, PUMP_S - (time.monotonic() - t0)))
+
+    def _state_text(self) -> str:
+        return json.dumps({"type": "state", **self.snapshot()}, default=str,
+                          separators=(",", ":"))
 
     def _frame_message(self, cam: str, inspected: bool) -> bytes | None:
         slot = self.status.frame(cam, inspected)

@@ -307,7 +307,10 @@ function render(snap) {
   renderResults(snap.results);
   renderCalibration(snap);
   const key = `${snap.counts.start.ng}/${snap.counts.start.fault}`;
-  if (key !== galleryKey) { galleryKey = key; loadGallery(); }
+  if (key !== galleryKey) {          // the images are written a moment after the cycle ends
+    galleryKey = key;
+    loadGallery(); setTimeout(loadGallery, 3000); setTimeout(loadGallery, 10000);
+  }
 }
 
 function renderAlarms(alarms) {
