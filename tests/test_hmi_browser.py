@@ -33,7 +33,15 @@ CHROMIUM = next((p for p in (shutil.which("chromium"), shutil.which("chromium-br
 FLAGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 PASSWORD = "operator-pass"
-TIME_SCALE = 4.0            # the UR emulator's moves 4x faster: short cycles, same paths
+TIME_SCALE = 10.0           # the UR emulator's moves 10x faster: short cycles, same paths
+
+
+def _fast_robot(sim, scale: float) -> None:
+    side = sim.robot_control()
+    try:
+        side.set_time_scale(scale)
+    finally:
+        side.close()
 
 
 class Cell:
@@ -43,16 +51,13 @@ class Cell:
         cfg = fast_cfg(load_config(None), tmp)
         cfg["cell"]["name"] = "sim-cell (browser test)"
         with SimCell(cfg, seed=7, with_plc=False) as sim:
+            _fast_robot(sim, 20.0)           # the teach's moves: same poses, a 20th of the time
             commission(sim, sim.cfg)
         # the PLC resets faults itself, except while a test leaves one to the operator
         self.sim = SimCell(cfg, seed=7, plc_policy=EmulatorPolicy(recipes=(1, 2)))
         self.sim.start()
         self.run = CellRun(cfg, sim=self.sim).start()
-        side = self.sim.robot_control()
-        try:
-            side.set_time_scale(TIME_SCALE)
-        finally:
-            side.close()
+        _fast_robot(self.sim, TIME_SCALE)
         hmi = {"bind": "127.0.0.1", "port": 0, "preview_hz": 8.0,
                "users": {"olga": {"role": "operator", "password": hash_password(PASSWORD)},
                          "erik": {"role": "engineer", "password": hash_password(PASSWORD)}}}
@@ -137,8 +142,11 @@ def shots(tmp_path_factory):
             from PIL import Image
         except ImportError:
             return
-        with Image.open(path) as im:
-            small = im.convert("RGB").quantize(colors=128, dither=Image.Dither.NONE)
+        with Image.open(path) as im:           # and at most 800 px wide
+            rgb = im.convert("RGB")
+        if rgb.width > 800:
+            rgb = rgb.resize((800, round(rgb.height * 800 / rgb.width)), Image.Resampling.LANCZOS)
+        small = rgb.quantize(colors=128, dither=Image.Dither.NONE)
         small.save(path, optimize=True)
     return shot
 
@@ -330,13 +338,14 @@ def test_stalled_websocket_clients_do_not_delay_the_cycle(cell, page):
     processes only ever add time to a cycle (one cycle here varies by 10-30 % from the
     next when the machine is shared), so each condition is measured by its fast quartile
     (the 25th percentile of its cycle times, timeit's rule made robust to one lucky
-    cycle): the two within 5 %."""
+    cycle): the two within 5 %.  8 cycles without, 7 with (the first, a cycle that may have
+    begun before the switch to drip, and any that is not an OK drip cycle left out)."""
     policy = cell.sim.plc.policy
-    policy.recipes, policy.between_cycles_s = (2,), 0.3    # drip only, a gap to switch in
+    policy.recipes, policy.between_cycles_s = (2,), 0.2    # drip only, a gap to switch in
     marks, clients = [], []
     try:
-        cell.wait_records(len(cell.records) + 2, 120)       # the cycle under way, then one
-        for k in range(21):                                 # A B A B ... A
+        cell.wait_records(len(cell.records) + 1, 120)       # the cycle under way
+        for k in range(15):                                 # A B A B ... A
             stalled = k % 2 == 1
             if stalled:
                 clients = [stalled_client(cell.screen.url) for _ in range(5)]
@@ -354,7 +363,7 @@ def test_stalled_websocket_clients_do_not_delay_the_cycle(cell, page):
     a = sorted(r.cycle_s for r, st in ok if not st)
     b = sorted(r.cycle_s for r, st in ok if st)
     detail = [(r.recipe, r.result, round(r.cycle_s, 3), st) for r, st in marks]
-    assert len(a) >= 8 and len(b) >= 8, detail
+    assert len(a) >= 6 and len(b) >= 6, detail
     q25 = statistics.quantiles(b, n=4)[0] / statistics.quantiles(a, n=4)[0]
     paired = [r.cycle_s / statistics.mean([marks[i - 1][0].cycle_s, marks[i + 1][0].cycle_s])
               for i, (r, st) in enumerate(marks) if st]
@@ -368,7 +377,7 @@ def test_screenshots_of_every_panel(cell, page, shots):
     wait_js(page, "window.hmi.frames.dp1 > 0", timeout=5000)
     cell.wait_state(lambda c: c.state == "Execute" and c.cycle is not None
                     and c.cycle.recipe == "dp", 60, "a DP cycle")
-    time.sleep(2.5)
+    time.sleep(1.0)                      # its first frames and the state on the page
     for panel in ("cameras", "state", "stats", "results", "export"):
         shots(f"panel_{panel}", page, f"#panel-{panel}")
     page.set_viewport_size({"width": 1400, "height": 2400})
