@@ -20,6 +20,8 @@ import time
 from controller.cell.observer import notify
 
 log = logging.getLogger(__name__)
+#: previews missed in a row before the terminal is warned (the log has each first miss)
+MISSED_WARN = 5
 
 
 class LiveView:
@@ -60,18 +62,24 @@ class LiveView:
 
     def _run(self, name: str) -> None:
         next_t = time.monotonic()
+        missed = 0
         while not self._stop.is_set():
             try:
                 frame = self.cameras.preview(name, self.timeout_s)
             except Exception as exc:  # a display frame: shown as missing, never a fault
                 msg = f"{type(exc).__name__}: {exc}"
-                if msg != self.errors[name]:
-                    log.warning("live view of %s: %s", name, msg)
+                missed += 1
+                # one late preview on a busy PC is the log's; the terminal hears of a
+                # live view that stays dark (MISSED_WARN tries in a row)
+                if msg != self.errors[name] or missed == MISSED_WARN:
+                    log.log(logging.WARNING if missed >= MISSED_WARN else logging.INFO,
+                            "live view of %s: %s", name, msg)
                 self.errors[name] = msg
                 frame = None
             else:
                 if frame is not None:
                     self.errors[name] = ""
+                    missed = 0
             if frame is not None:
                 self.frames[name] += 1
                 notify(self.observers, "frame_grabbed", name, frame, None)
