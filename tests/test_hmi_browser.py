@@ -354,14 +354,15 @@ def test_stalled_websocket_clients_do_not_delay_the_cycle(cell, page):
     processes only ever add time to a cycle (one cycle here varies by 10-30 % from the
     next when the machine is shared), so each condition is measured by its fast quartile
     (the 25th percentile of its cycle times, timeit's rule made robust to one lucky
-    cycle): the two within 5 %.  8 cycles without, 7 with (the first, a cycle that may have
+    cycle): the two within 5 %.  11 cycles without, 10 with (7 + 8 gave 1.067 once at a
+    load average of 20, paired median 0.976; the first, a cycle that may have
     begun before the switch to drip, and any that is not an OK drip cycle left out)."""
     policy = cell.sim.plc.policy
     policy.recipes, policy.between_cycles_s = (2,), 0.2    # drip only, a gap to switch in
     marks, clients = [], []
     try:
         cell.wait_records(len(cell.records) + 1, 120)       # the cycle under way
-        for k in range(15):                                 # A B A B ... A
+        for k in range(21):                                 # A B A B ... A
             stalled = k % 2 == 1
             if stalled:
                 clients = [stalled_client(cell.screen.url) for _ in range(5)]
@@ -379,7 +380,7 @@ def test_stalled_websocket_clients_do_not_delay_the_cycle(cell, page):
     a = sorted(r.cycle_s for r, st in ok if not st)
     b = sorted(r.cycle_s for r, st in ok if st)
     detail = [(r.recipe, r.result, round(r.cycle_s, 3), st) for r, st in marks]
-    assert len(a) >= 6 and len(b) >= 6, detail
+    assert len(a) >= 8 and len(b) >= 8, detail
     q25 = statistics.quantiles(b, n=4)[0] / statistics.quantiles(a, n=4)[0]
     paired = [r.cycle_s / statistics.mean([marks[i - 1][0].cycle_s, marks[i + 1][0].cycle_s])
               for i, (r, st) in enumerate(marks) if st]
