@@ -79,7 +79,7 @@ class Cell:
         ev = self.ctl.events()
         return ev[ev.index(last) + 1:] if last in ev else ev
 
-    def idle(self, timeout_s: float = 20.0, hold_plc: bool = False) -> None:
+    def idle(self, timeout_s: float = 90.0, hold_plc: bool = False) -> None:
         """Wait until the cell is between cycles and clear the report queue.
 
         ``hold_plc=True`` keeps the PLC emulator from requesting the next cycle until
@@ -96,6 +96,10 @@ class Cell:
             if between and (not hold_plc or self.delivered >= plc.cycles_requested):
                 break
             time.sleep(0.02)
+        else:   # a report still to come would be taken for the next cycle's
+            c = self.controller
+            raise AssertionError(f"cell not between cycles within {timeout_s} s (cell {c.state}, "
+                                 f"{self.delivered} reports of {plc.cycles_requested} requested)")
         self.drain()
 
 
@@ -181,6 +185,11 @@ def test_heartbeat_loss_mid_move_holds_motion_fault_1_then_recovers(cell):
         # motion held: the robot decelerates to a stop and is told nothing more while the
         # PLC heartbeat is stale, even when the PLC pulses FAULT_RESET
         last = cell.ctl.events()[-1]
+        # the worker stops the robot at its next motion poll and ends; Aborted follows it
+        deadline = time.monotonic() + 30.0
+        while cell.controller.state != "Aborted":
+            assert time.monotonic() < deadline, cell.controller.state
+            time.sleep(0.02)
         cell.wait_state(lambda s: not s["moving"], timeout_s=20.0, what="robot stopped")
         p0 = cell.ctl.state()["tcp_pose"]
         deadline = time.monotonic() + 30.0

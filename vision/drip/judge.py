@@ -2,11 +2,23 @@
 
 Physics: the backlight shines up through the parts; a translucent part
 scatters the light that enters it from below, so a part lying *under* another
-is seen through a diffuser: its edges there are blurred and dimmed, while the
-upper part's edges stay sharp.
+is seen through a diffuser: its edges there are blurred (by the upper part's
+wall, a few px) and dimmed, while the upper part's own edges stay sharp (they
+are only dimmed by what lies beneath).  A part whose footprint touches no
+other part's footprint has nothing on it: it is upper by construction, and
+the judges are asked only where footprints intersect.
 
-Two judges, both per overlapping pair:
+Two judges, both per intersecting pair:
 
+``"intersection"`` (ours, the default).  Where the two footprints intersect,
+    each part's own edge points (template points at the fitted chamber poses,
+    traced tube walls) are measured at full resolution and compared with *the
+    same point's* strength on the training image, times the part's contrast
+    gain here (its edges away from every neighbour).  Seen through the other
+    part they keep ~0.1-0.35 of it; on top of it ~0.6-1 (dimmed by what lies
+    beneath).  The sharper part is upper; when only one part has points in the
+    intersection, its ratio decides; contradictory or weak evidence makes both
+    "lower" with overlap_score 0.5 (never offer an uncertain part).
 ``"paper"``  the seed's model.  The overlap ROI of Eq. 9 around the Step 4
     rectangle (H1 80 %, W1 95 %, H2 20 %, W2 5 %), Sobel edges in it,
     Sharpness (Eq. 10), Entropy (Eq. 11), OverlapScore (Eq. 12), rule Eq. 13
@@ -15,60 +27,190 @@ Two judges, both per overlapping pair:
     as the standard deviation of the Sobel magnitude, clipped into [0, 100]
     (higher = sharper).  Eq. 11 is printed without its minus sign; the
     Shannon entropy (bits) is used.  alpha = 0.5, beta = 0.5 / 8 (both terms
-    in [0, 0.5]; the paper gives no values).
-``"intersection"``  ours.  It looks only where the two parts overlap: the
-    template edge points of part *i* that fall inside part *j*'s footprint are
-    compared with *i*'s own edges elsewhere (ratio of edge strength).  Under
-    *j* they are diffused (ratio ~0.2-0.4); on top of *j* they stay sharp
-    (ratio ~0.8-1).  Whichever part has its edges diffused in the overlap is
-    the lower one; when only one part has edges there, that one decides both.
-    Being a ratio of each part to itself, it does not depend on the lighting
-    level or the part's own contrast.  When both parts stay sharp (median
-    ratio >= ``sharp_ratio``, almost no diffused points) on a small shared area,
-    neither is under the other: their fitted outlines merely touch.  A second
-    check catches a part covered by something that was not matched (a part
-    mostly outside the frame, a bent tube end): a cluster of its own edge points,
-    away from every matched neighbour, diffused to below ``self_ratio`` of its
-    median makes it "lower".  Edge strength at the frame border is unknown, not
-    zero.
+    in [0, 0.5]; the paper gives no values).  Pairs from the same footprints.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 
 import cv2
 import numpy as np
 
-from vision.drip.locate import Match, Pyramid, transform
-from vision.drip.model import (LARGE_LOWER, LARGE_UPPER, SMALL_LOWER, SMALL_UPPER,
-                               DripModel)
+from vision.drip import sharpness as SH
+from vision.drip import tubes as TB
+from vision.drip.locate import Match, Pyramid
+from vision.drip.model import LARGE_LOWER, LARGE_UPPER, SMALL_LOWER, SMALL_UPPER, DripModel
+from vision.drip.refine import step4_rect, template_points
 
 log = logging.getLogger(__name__)
 
 ROI_H1, ROI_W1, ROI_H2, ROI_W2 = 0.80, 0.95, 0.20, 0.05
 PAPER_ALPHA, PAPER_BETA = 0.5, 0.5 / 8.0
 JUDGES = ("intersection", "paper")
+#: pixels two footprints must share for one part to lie on the other (a tube tip resting
+#: on a tube tip is not a cover); the scene renderer's truth uses the same definition
+MIN_COVER_PX = 150
+#: a tube narrower than this (half width, px) hides what lies under it (its dark walls)
+THIN_TUBE_HW_PX = 6.0
+#: a tube traced to less than this share of its taught length, ending at another part,
+#: goes on beneath it (tube lengths of one design vary by less than this)
+SHORT_TUBE_FRAC = 0.6
+#: tube evidence this close (arc length, px) to a traced tip or to the chamber is not used
+TIP_GUARD_PX = 12.0
+CHAMBER_LABELS = (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER)
 
 
-# -- shared geometry ------------------------------------------------------------
-def footprint_polys(model: DripModel, m: Match) -> list[np.ndarray]:
-    """The part's outline pieces in image px: the body between the cut lines and
-    the four fitted tube segments (see :func:`vision.drip.locate._fit_tubes`)."""
-    polys = m.extra.get("fp_polys")
-    if polys:
-        return polys
-    return [transform(model.footprint.astype(np.float64) * m.extra.get("scale", 1.0), m.pose)]
+# -- footprints ----------------------------------------------------------------------
+def _reach(model: DripModel) -> float:
+    """How far beyond the body a tube may reach (px)."""
+    lens = [t["length_px"] for t in model.tubes if t is not None]
+    return (max(lens) if lens else 0.0) * model.params["tube_len_factor"] + 10.0
 
 
-def _polys_mask(polys, x0: int, y0: int, w: int, h: int, grow_px: int = 0) -> np.ndarray:
-    mask = np.zeros((h, w), np.uint8)
-    cv2.fillPoly(mask, [np.round((p - (x0, y0)) * 4).astype(np.int32) for p in polys], 255,
-                 shift=2)
-    if grow_px > 0:
-        k = 2 * grow_px + 1
-        mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    return mask
+def _tube_roots(model: DripModel, m: Match):
+    """Per side None or (root (2,), heading rad, max length px) of a match's tubes."""
+    fr = m.extra["frame"]
+    out = []
+    for k, t in enumerate(model.tubes):
+        if t is None:
+            out.append(None)
+            continue
+        small = k == 0
+        root = fr.points(np.asarray(t["root"])[None], np.array([small]))[0]
+        out.append((root, t["heading"] + fr.angle(small),
+                    t["length_px"] * model.params["tube_len_factor"] * fr.scale))
+    return out
+
+
+def trace_tubes(model: DripModel, matches: list[Match], which: set, image: np.ndarray) -> None:
+    """Trace the tubes ``which`` = {(match index, side)} not yet traced, all of one side in
+    one pass; results in ``m.extra["tubes"]`` (per side None or dict(centre, hw, end))."""
+    for side, t in enumerate(model.tubes):
+        todo = [i for i, k in sorted(which) if k == side and t is not None
+                and matches[i].extra.setdefault("tubes", [None, None])[side] is None]
+        if not todo:
+            continue
+        roots = [_tube_roots(model, matches[i])[side] for i in todo]
+        res = TB.trace_many(image, model.weights_rgb, np.array([r[0] for r in roots]),
+                            [r[1] for r in roots], t["hw"], t["profile"], [r[2] for r in roots])
+        for i, (centre, cc, end) in zip(todo, res):
+            matches[i].extra["tubes"][side] = dict(centre=centre, ncc=cc, hw=t["hw"], end=end,
+                                                   side=side)
+
+
+def _length(centre: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(centre, axis=0), axis=1))) if len(centre) > 1 else 0.0
+
+
+def _blurred_profile(model: DripModel, side: int, sigma_px: float = 4.0) -> np.ndarray:
+    """The taught tube cross-section as seen through another part (blurred)."""
+    key = f"blurred_profile{side}_{sigma_px}"
+    if key not in model.cache:
+        prof = np.asarray(model.tubes[side]["profile"], np.float64)
+        x = np.arange(-12, 13)
+        g = np.exp(-0.5 * (x / sigma_px) ** 2)
+        pad = np.pad(prof, 12, mode="edge")
+        model.cache[key] = TB.normalise(np.convolve(pad, g / g.sum(), mode="same")[12:-12])
+    return model.cache[key]
+
+
+def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: dict) -> list:
+    """Tubes that go under another part: a tube whose trace ends at or in another part's
+    footprint is followed on with its blurred cross-section; where it goes on inside that
+    footprint it lies beneath it.  Returns [(i, side, j)] and adds the hidden stretch to
+    the tube (``hidden`` centre line) so that the footprints intersect."""
+    out = []
+    # this design's tube length here, as a share of the taught one: the tubes that end in
+    # the open (both sides)
+    free_ratios = []
+    for i, m in enumerate(matches):
+        for side, tb in enumerate(m.extra.get("tubes", [None, None])):
+            if tb is None or tb["end"] != "tip" or len(tb["centre"]) < 2:
+                continue
+            if not any(fp.contains(tb["centre"][-1:], "near")[0] for j, fp in fps.items() if j != i):
+                free_ratios.append(_length(tb["centre"]) / m.extra["frame"].scale
+                                   / model.tubes[side]["length_px"])
+    for side, t in enumerate(model.tubes):
+        if t is None:
+            continue
+        cand = []
+        for i, m in enumerate(matches):
+            tb = m.extra.get("tubes", [None, None])[side]
+            if tb is None or tb["end"] != "tip":
+                continue
+            end = tb["centre"][-1:]
+            if len(tb["centre"]) >= 2:
+                d = tb["centre"][-1] - tb["centre"][-2]
+                head = math.atan2(d[1], d[0])
+            else:   # lost at once: the root itself may lie under another part
+                head = _tube_roots(model, m)[side][1]
+            for j, fp in fps.items():
+                if j != i and fp.contains(end, "near")[0]:
+                    cand.append((i, j, tb, head))
+        if not cand:
+            continue
+        # one continuation per tube end; each part near the end is then checked
+        ends = {}
+        for c in cand:
+            ends.setdefault((c[0], id(c[2])), c)
+        uniq = list(ends.values())
+        starts = np.array([c[2]["centre"][-1] for c in uniq])
+        res = TB.trace_many(image, model.weights_rgb, starts, [c[3] for c in uniq], t["hw"],
+                            _blurred_profile(model, side, 4.0),
+                            [t["length_px"] * model.params["tube_len_factor"]] * len(uniq),
+                            min_ncc=0.7, max_miss=2)
+        cont = {(c[0], id(c[2])): r[0] for c, r in zip(uniq, res)}
+        def hidden_in(j, c):
+            # well inside j and away from j's own walls (a wall is a dark line too)
+            inside = fps[j].contains(c[1:], "inner")
+            if getattr(fps[j], "edges", None) is not None:
+                inside &= ~fps[j].contains(c[1:], "edges")
+            # hidden like a cover: its area under j reaches the truth's cover threshold
+            return int(inside.sum()) >= 2 and inside.sum() * TB.STEP_PX * 2 * t["hw"] >= MIN_COVER_PX
+
+        free = free_ratios
+        if len(free) >= 3:
+            typical = float(np.median(free))
+            mad = float(np.median(np.abs(np.subtract(free, typical))))
+            short = (typical - max(6.0 / t["length_px"], 2.5 * mad)) * t["length_px"]
+        else:
+            typical, short = 1.0, SHORT_TUBE_FRAC * t["length_px"]
+        for i, j, tb, head in cand:
+            if tb.get("under") is not None:
+                continue
+            centre = cont[(i, id(tb))]
+            if not hidden_in(j, centre):
+                # a tube traced to well short of its length that ends at another part goes
+                # on beneath it (its own cross-section is lost there): assume it straight on
+                length = _length(tb["centre"])
+                scale = matches[i].extra["frame"].scale
+                if length >= short * scale:
+                    continue
+                expect = max(1.0, typical) * t["length_px"] * scale
+                steps = np.arange(1, int((expect - length) // TB.STEP_PX) + 2) * TB.STEP_PX
+                centre = np.vstack([tb["centre"][-1:], tb["centre"][-1] + steps[:, None]
+                                    * np.array([math.cos(head), math.sin(head)])])
+                if not fps[j].contains(centre[1:], "full").sum() >= 2:
+                    continue
+                tb["assumed"] = True
+            tb["hidden"] = centre
+            tb["under"] = j
+            out.append((i, side, j))
+    return out
+
+
+def footprint_polys(model: DripModel, m: Match, thin_px: float | None = None) -> list[np.ndarray]:
+    """The part's outline pieces in image px: the body on both sides of the neck and the
+    traced tubes (when traced).  With ``thin_px``, only the tubes narrower than that."""
+    polys = [] if thin_px is not None else list(m.extra["body"])
+    for t in m.extra.get("tubes", ()):
+        if t is not None and len(t["centre"]) >= 2 and (thin_px is None or t["hw"] < thin_px):
+            polys.append(TB.tube_polygon(t["centre"], t["hw"] + 1.0))
+        if thin_px is None and t is not None and "hidden" in t:
+            polys.append(TB.tube_polygon(t["hidden"], t["hw"] + 1.0))
+    return polys
 
 
 def _bounds(polys):
@@ -76,211 +218,304 @@ def _bounds(polys):
     return allp.min(0), allp.max(0)
 
 
-def overlapping_pairs(model: DripModel, matches: list[Match], grow_px: int = 3,
-                      min_px: int = 60) -> list[tuple[int, int, int]]:
-    """Pairs (i, j, intersection px) whose footprints (grown by ``grow_px``) intersect."""
-    polys = [footprint_polys(model, m) for m in matches]
-    boxes = [(lo - grow_px, hi + grow_px) for lo, hi in map(_bounds, polys)]
-    out = []
+def _mask(polys, x0: int, y0: int, w: int, h: int) -> np.ndarray:
+    mask = np.zeros((h, w), np.uint8)
+    cv2.fillPoly(mask, [np.round((p - (x0, y0)) * 4).astype(np.int32) for p in polys], 255,
+                 shift=2)
+    return mask
+
+
+class Footprint:
+    """A part's footprint rasterised at 1/2 resolution on its bounding box, with the same
+    footprint shrunk by ``inner_px`` and grown by ``outer_px`` (full-res px; fast
+    rectangular kernels)."""
+
+    def __init__(self, polys, inner_px: int = 3, outer_px: int = 8):
+        lo, hi = _bounds(polys)
+        m = max(outer_px, 12) + 4
+        self.x0, self.y0 = int(np.floor(lo[0])) - m, int(np.floor(lo[1])) - m
+        w = (int(np.ceil(hi[0])) + m - self.x0) // 2 + 1
+        h = (int(np.ceil(hi[1])) + m - self.y0) // 2 + 1
+        self.full = np.zeros((h, w), np.uint8)
+        cv2.fillPoly(self.full, [np.round((p - (self.x0, self.y0)) * 2).astype(np.int32)
+                                 for p in polys], 255, shift=2)
+        ki, ko = max(1, inner_px // 2), max(1, outer_px // 2)
+        self.inner = cv2.erode(self.full, np.ones((2 * ki + 1,) * 2, np.uint8))
+        self.outer = cv2.dilate(self.full, np.ones((2 * ko + 1,) * 2, np.uint8))
+        self.near = cv2.dilate(self.full, np.ones((13,) * 2, np.uint8))   # 12 px
+        self.edges = None
+
+    def add_edges(self, pts: np.ndarray, grow_px: int = 4) -> None:
+        """Mark the part's own edge points (grown by ``grow_px``): another part's points
+        there measure this part's edges, not their own."""
+        h, w = self.full.shape
+        e = np.zeros_like(self.full)
+        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
+        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
+        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+        e[yi[ok], xi[ok]] = 255
+        k = max(1, grow_px // 2)
+        self.edges = cv2.dilate(e, np.ones((2 * k + 1,) * 2, np.uint8))
+
+    def contains(self, pts: np.ndarray, which: str = "inner") -> np.ndarray:
+        mask = getattr(self, which)
+        h, w = mask.shape
+        out = np.zeros(len(pts), bool)
+        if len(pts) == 0:
+            return out
+        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
+        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
+        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+        out[ok] = mask[yi[ok], xi[ok]] > 0
+        return out
+
+
+def _shared_px(pa, pb) -> int:
+    (la, ha), (lb, hb) = _bounds(pa), _bounds(pb)
+    lo, hi = np.maximum(la, lb), np.minimum(ha, hb)
+    if np.any(hi <= lo):
+        return 0
+    x0, y0 = int(lo[0]), int(lo[1])
+    w, h = int(hi[0] - x0) + 2, int(hi[1] - y0) + 2
+    return int(cv2.countNonZero(cv2.bitwise_and(_mask(pa, x0, y0, w, h), _mask(pb, x0, y0, w, h))))
+
+
+def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
+                       min_px: int = 1) -> list[tuple[int, int, int]]:
+    """Pairs (i, j, shared px) whose footprints intersect.  Tubes are traced only for
+    parts whose bodies come within a tube's reach of another's."""
+    reach = _reach(model)
+    boxes = [_bounds(m.extra["body"]) for m in matches]
+    near = []
     for i in range(len(matches)):
         for j in range(i + 1, len(matches)):
-            lo = np.maximum(boxes[i][0], boxes[j][0])
+            lo = np.maximum(boxes[i][0], boxes[j][0]) - 2 * reach
             hi = np.minimum(boxes[i][1], boxes[j][1])
-            if np.any(hi <= lo):
-                continue
-            x0, y0 = int(lo[0]), int(lo[1])
-            w, h = int(hi[0] - x0) + 1, int(hi[1] - y0) + 1
-            a = _polys_mask(polys[i], x0, y0, w, h, grow_px)
-            b = _polys_mask(polys[j], x0, y0, w, h, grow_px)
-            n = int(cv2.countNonZero(cv2.bitwise_and(a, b)))
-            if n >= min_px:
-                out.append((i, j, n))
-    return out
-
-
-def _inside(polys, pts: np.ndarray, margin_px: float) -> np.ndarray:
-    """Points inside the union of ``polys`` by at least ``margin_px`` (negative:
-    within ``-margin_px`` outside it), by rasterising the union on its bounding box."""
-    lo, hi = _bounds(polys)
-    m = int(abs(margin_px)) + 2
-    x0, y0 = int(np.floor(lo[0])) - m, int(np.floor(lo[1])) - m
-    w, h = int(np.ceil(hi[0])) + m - x0 + 1, int(np.ceil(hi[1])) + m - y0 + 1
-    mask = _polys_mask(polys, x0, y0, w, h)
-    r = int(round(abs(margin_px)))
-    if r > 0:
-        ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-        mask = cv2.erode(mask, ker) if margin_px > 0 else cv2.dilate(mask, ker)
-    xi = np.rint(pts[:, 0] - x0).astype(np.int64)
-    yi = np.rint(pts[:, 1] - y0).astype(np.int64)
-    ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h) & np.isfinite(pts).all(1)
-    out = np.zeros(len(pts), bool)
-    out[ok] = mask[yi[ok], xi[ok]] > 0
+            if np.all(hi > lo):
+                near.append((i, j))
+    # a tube is traced when its reach can meet another part's body or tubes
+    which = set()
+    for i, j in near:
+        for a, b in ((i, j), (j, i)):
+            for side, r in enumerate(_tube_roots(model, matches[a])):
+                if r is None:
+                    continue
+                lo, hi = boxes[b][0] - reach - r[2], boxes[b][1] + reach + r[2]
+                if np.all(r[0] >= lo) and np.all(r[0] <= hi):
+                    which.add((a, side))
+    trace_tubes(model, matches, which, image)
+    polys = [footprint_polys(model, m) for m in matches]
+    out = []
+    for i, j in near:
+        n = _shared_px(polys[i], polys[j])
+        if n >= min_px:
+            out.append((i, j, n))
     return out
 
 
 # -- ours: the intersection judge ----------------------------------------------------
-def judge_intersection(model: DripModel, matches: list[Match], min_points: int = 8,
-                       lower_ratio: float = 0.55, self_ratio: float = 0.42,
-                       min_cover_px: int = 150, sharp_ratio: float = 0.9):
-    """Layer per match by the intersection judge.
+def _evidence_points(model: DripModel, m: Match):
+    """(pts, dirs, taught strength, is chamber) of a part: template points at the fitted
+    poses and the traced tubes' walls."""
+    L0 = model.levels[0]
+    p0, d0 = template_points(model, m)
+    pts, dirs, ref = [p0[::2]], [d0[::2]], [L0["sharp"][::2].astype(np.float64)]
+    cham = [np.isin(L0["labels"][::2], CHAMBER_LABELS)]
+    for k, t in enumerate(m.extra.get("tubes", ())):
+        if t is None:
+            continue
+        p, d, arc = TB.tube_edges(t["centre"], t["hw"])
+        # the last step of a trace may overshoot the tube's tip, its first joins the chamber
+        total = float(arc.max()) if len(arc) else 0.0
+        keep = (arc >= TIP_GUARD_PX) & ((arc <= total - TIP_GUARD_PX) | (t["end"] != "tip"))
+        pts.append(p[keep])
+        dirs.append(d[keep])
+        ref.append(np.full(int(keep.sum()), model.tubes[k]["edge"]))
+        cham.append(np.zeros(int(keep.sum()), bool))
+    return np.concatenate(pts), np.concatenate(dirs), np.concatenate(ref), np.concatenate(cham)
 
-    A pair whose fitted outlines share fewer than ``min_cover_px`` pixels (a tube
-    tip resting on a tube tip) leaves both parts pickable: the same definition
-    as the scene renderer's ground truth (mocks.drip_scene.COVER_MIN_PX).
+
+def _gain(model, m, image, pts, dirs, ref, cham, others) -> float:
+    """The part's contrast here relative to the teach: its chamber edges away from every
+    other footprint (or the backlight's level when too few are free)."""
+    free = cham & (ref > 0)
+    for fpj in others:
+        free &= ~fpj.contains(pts, "outer")
+    idx = np.flatnonzero(free)
+    if len(idx) >= 20:
+        idx = idx[:: max(1, len(idx) // 150)]
+        e = SH.edge_strength(image, model.weights_rgb, pts[idx], dirs[idx])
+        r = e / ref[idx]
+        r = r[np.isfinite(r)]
+        if len(r) >= 15:
+            return float(np.median(r))
+    bg = model.measured.get("backlight_grey") or 1.0
+    d = 1.5 * model.length_px
+    ring = SH.sample(image, model.weights_rgb, np.array([m.x - d, m.x + d, m.x, m.x]),
+                     np.array([m.y, m.y, m.y - d, m.y + d]))
+    lv = np.nanmax(ring) if np.isfinite(ring).any() else bg
+    return float(lv / bg)
+
+
+def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
+               min_cover_px: int = MIN_COVER_PX):
+    """Where footprints intersect: (pairs with at least ``min_cover_px`` shared px, every
+    touching pair, the footprints, the tubes found to go beneath another part).  Tubes
+    are traced for parts within a tube's reach of another; a tube lost at another part
+    is followed on beneath it (:func:`trace_dives`)."""
+    touching = intersecting_pairs(model, matches, image)
+    near = sorted({k for i, j, _ in touching for k in (i, j)}
+                  | {i for i, m in enumerate(matches) if m.extra.get("tubes")})
+    fps = {k: Footprint(footprint_polys(model, matches[k]), inner_px=5) for k in near}
+    for k in near:
+        fps[k].add_edges(_evidence_points(model, matches[k])[0])
+    dives = trace_dives(model, matches, image, fps)
+    if dives:
+        for i, _, _ in dives:
+            fps[i] = Footprint(footprint_polys(model, matches[i]), inner_px=5)
+            fps[i].add_edges(_evidence_points(model, matches[i])[0])
+        polys = {k: footprint_polys(model, matches[k]) for k in near}
+        for i, _, j in dives:
+            a, b = min(i, j), max(i, j)
+            npx = _shared_px(polys[a], polys[b])
+            touching = [t for t in touching if (t[0], t[1]) != (a, b)] + [(a, b, max(npx, min_cover_px))]
+    pairs = [p for p in touching if p[2] >= min_cover_px]
+    return pairs, touching, fps, dives
+
+
+def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
+                       min_points: int = 8, diffused: float = 0.5, sharp: float = 0.7,
+                       decisive: float = 1.7, min_cover_px: int = MIN_COVER_PX):
+    """Layer per match by the intersection judge (see the module docstring).
+
+    Parameters
+    ----------
+    diffused, sharp : ratios (to the taught strength x gain) below which a part's edges in
+        an intersection are seen through the other part, above which they are on top.
+    decisive : one median ratio at least this x the other's decides the pair.
+    min_cover_px : footprints sharing fewer pixels merely touch (both stay pickable).
 
     Returns
     -------
-    layers : list of "upper" | "lower"; scores : list of float in [0, 1]
-    (1 = certainly on top; 0.5 = undecided); details : list of dict.
+    layers : list of "upper" | "lower"; scores : list of float in [0, 1] (1 = certainly on
+    top, 0.5 undecided, < 0.5 covered); details : list of dict.
     """
     n = len(matches)
-    polys = [footprint_polys(model, m) for m in matches]
-    pairs = overlapping_pairs(model, matches)
-    real = {(i, j): n_px for i, j, n_px in overlapping_pairs(model, matches, grow_px=0,
-                                                             min_px=min_cover_px)}
-    neighbours = {i: set() for i in range(n)}
-    for i, j, _ in pairs:
-        neighbours[i].add(j)
-        neighbours[j].add(i)
-    # per part: which of its points lie under each neighbour's footprint; the
-    # reference edge strength is the part's own, away from every neighbour,
-    # separately for the body and the (thinner-walled) tube ends
-    base = []
-    under = {}
-    near_matched = []
-    for i, m in enumerate(matches):
-        pts, crisp = m.extra["pts"], m.extra["crisp"]
-        tube = m.extra.get("is_tube", np.zeros(len(pts), bool))
-        valid = np.isfinite(crisp)
-        covered_any = np.zeros(len(pts), bool)
-        for j in neighbours[i]:
-            under[(i, j)] = valid & _inside(polys[j], pts, 3.0)
-            covered_any |= _inside(polys[j], pts, -8.0)
-        free = valid & ~covered_any
-        near_matched.append(covered_any)
-        ref = np.full(len(pts), np.nan)
-        for grp in (~tube, tube):
-            r = crisp[free & grp]
-            if len(r) < 15:
-                r = crisp[valid & grp]
-            if len(r) < 15:
-                r = crisp[valid]
-            if len(r):
-                ref[grp] = float(np.median(r))
-        base.append(ref)
+    image = pyr.image
     lower = [False] * n
     score = [1.0] * n
-    details = [dict(pairs=[], self_blur=False) for _ in range(n)]
+    details = [dict(pairs=[]) for _ in range(n)]
+    pairs, touching, fps, dives = find_pairs(model, matches, image, min_cover_px)
+    if not pairs:
+        return ["upper"] * n, score, details
+    dive_set = {(i, j) for i, _, j in dives}
+    involved = sorted({k for i, j, _ in pairs for k in (i, j)})
+    nbrs = {k: set() for k in involved}
+    for i, j, _ in touching:
+        if i in nbrs and j in nbrs:
+            nbrs[i].add(j)
+            nbrs[j].add(i)
+    # a point under another part's thin tube is hidden by the tube's dark walls: no evidence
+    thin = {}
+    for k in involved:
+        tp = footprint_polys(model, matches[k], thin_px=THIN_TUBE_HW_PX)
+        thin[k] = Footprint(tp, inner_px=1, outer_px=3) if tp else None
+    ev, gain = {}, {}
+    for k in involved:
+        ev[k] = _evidence_points(model, matches[k])
+        gain[k] = max(_gain(model, matches[k], image, *ev[k], [fps[q] for q in nbrs[k]]), 1e-3)
 
-    def ratio(i, j):
-        """(median edge-strength ratio, share diffused below self_ratio) of i's
-        points under j, or None when too few points lie there."""
-        sel = under[(i, j)] & np.isfinite(base[i]) & (base[i] > 0)
+    def ratios(i, j):
+        """i's template points and wide tube walls inside j's footprint: their edge
+        strength relative to the teach (None when too few are measurable)."""
+        pts, dirs, ref, _ = ev[i]
+        sel = fps[j].contains(pts) & (ref > 0) & ~fps[j].contains(pts, "edges")
+        if thin[j] is not None:
+            sel &= ~thin[j].contains(pts, "outer")
         if sel.sum() < min_points:
             return None
-        r = matches[i].extra["crisp"][sel] / base[i][sel]
-        return float(np.median(r)), float(np.mean(r < self_ratio))
+        e = SH.edge_strength(image, model.weights_rgb, pts[sel], dirs[sel])
+        r = e / (ref[sel] * gain[i])
+        r = r[np.isfinite(r)]
+        return r if len(r) >= min_points else None
+
+    def tube_steps(i, j) -> tuple[int, int]:
+        """(sharp, weak) steps of i's traced tubes well inside j's footprint.  A step whose
+        cross-section matches the taught one sharply lies on j; a weak step the tracer
+        bridged lies under it (the last step of a trace ending at a tip may overshoot it)."""
+        n_sharp = n_weak = 0
+        for tb in matches[i].extra.get("tubes", ()):
+            if tb is None or len(tb["centre"]) < 3:
+                continue
+            last = -1 if tb["end"] == "tip" else None
+            c, cc = tb["centre"][1:last], tb["ncc"][1:last]
+            inside = fps[j].contains(c) & ~fps[j].contains(c, "edges")
+            n_sharp += int((inside & (cc >= 0.93)).sum())
+            n_weak += int((inside & (cc < 0.85)).sum())
+        return n_sharp, n_weak
 
     for i, j, npx in pairs:
-        ei, ej = ratio(i, j), ratio(j, i)
-        ri, rj = (ei[0] if ei else None), (ej[0] if ej else None)
-        if ei is not None and ej is not None:
-            (ri, fi), (rj, fj) = ei, ej
-            if max(fi, fj) >= 0.25 and abs(fi - fj) >= 0.15:
-                # one part shows diffused edges where the other lies: it is under
-                # (robust when a bent tube's outline is only roughly known)
-                i_low = fi > fj
-                conf = abs(fi - fj)
-            elif min(ri, rj) >= lower_ratio and real.get((i, j), 0) >= 4 * min_cover_px:
-                # neither shows diffusion: inconclusive; neither is offered for picking
-                lower[i] = lower[j] = True
-                score[i] = min(score[i], 0.5)
-                score[j] = min(score[j], 0.5)
-                details[i]["pairs"].append((j, "inconclusive", ri, rj))
-                details[j]["pairs"].append((i, "inconclusive", rj, ri))
-                continue
-            elif min(ri, rj) >= sharp_ratio and max(fi, fj) < 0.1:
-                # a small shared area where both parts' edges stay sharp: neither lies
-                # under the other there (a cover always diffuses what is beneath it);
-                # the fitted outlines merely touch
-                details[i]["pairs"].append((j, "touching", ri, rj))
-                details[j]["pairs"].append((i, "touching", rj, ri))
-                continue
-            else:
-                i_low = ri < rj
-                conf = abs(ri - rj) / max(ri + rj, 1e-6)
-        elif ei is not None:
-            ri, fi = ei
-            i_low = ri < lower_ratio or fi >= 0.25
-            conf = max(abs(ri - lower_ratio) / lower_ratio, fi if i_low else 0.0)
-        elif ej is not None:
-            rj, fj = ej
-            i_low = not (rj < lower_ratio or fj >= 0.25)
-            conf = max(abs(rj - lower_ratio) / lower_ratio, 0.0 if i_low else fj)
+        ri, rj = ratios(i, j), ratios(j, i)
+        mi = float(np.median(ri)) if ri is not None else None
+        mj = float(np.median(rj)) if rj is not None else None
+        (ti, wi), (tj, wj) = tube_steps(i, j), tube_steps(j, i)
+        di, dj = (i, j) in dive_set, (j, i) in dive_set
+        # votes for "i beneath j" / "j beneath i", weighted by how reliable the evidence is:
+        # the parts' own edges 1, a sharply traced tube on the other part 0.8, a tube that
+        # fades out under it (dive, bridged steps) 0.5
+        v_i, v_j = 0.0, 0.0
+        if mi is not None:
+            v_i += 1.0 if mi < diffused else 0.0
+            v_j += 1.0 if mi >= sharp else 0.0
+        if mj is not None:
+            v_j += 1.0 if mj < diffused else 0.0
+            v_i += 1.0 if mj >= sharp else 0.0
+        v_j += 0.8 if ti >= 2 else 0.0          # i's tube lies on j
+        v_i += 0.8 if tj >= 2 else 0.0
+        v_i += 0.5 if di else 0.0               # i's tube goes under j
+        v_j += 0.5 if dj else 0.0
+        verdict, conf = None, 0.0    # True: i lower, False: j lower, "both", "none"
+        ratio_decides = mi is not None and mj is not None and max(mi, mj) >= 0.15 and \
+            max(mi, mj) / max(min(mi, mj), 1e-3) >= decisive
+        if mi is not None and mj is not None and min(mi, mj) >= sharp and not (ti or tj or di or dj):
+            verdict = "none"        # both sharp: a cover always blurs what lies beneath it
+        elif abs(v_i - v_j) >= 0.5:
+            verdict = v_i > v_j
+            conf = min(1.0, 0.2 + 0.3 * abs(v_i - v_j))
+        elif v_i > 0 or v_j > 0:
+            verdict, conf = (mi < mj, 0.2) if ratio_decides else ("both", 0.0)
+        elif ratio_decides:
+            verdict, conf = mi < mj, 0.3
+        elif mi is None and mj is None and npx < 2 * min_cover_px:
+            verdict = "none"        # nothing measurable on a small contact: they touch
         else:
-            details[i]["pairs"].append((j, None))
-            details[j]["pairs"].append((i, None))
+            verdict = "both"
+        details[i]["pairs"].append((j, verdict, mi, mj, npx, ti, tj, di, dj))
+        details[j]["pairs"].append((i, verdict, mj, mi, npx, tj, ti, dj, di))
+        if verdict == "none":
             continue
-        lo, hi = (i, j) if i_low else (j, i)
-        if (i, j) not in real:
-            details[i]["pairs"].append((j, "touching", ri, rj))
-            details[j]["pairs"].append((i, "touching", rj, ri))
+        if verdict == "both":
+            lower[i] = lower[j] = True
+            score[i] = min(score[i], 0.5)
+            score[j] = min(score[j], 0.5)
             continue
+        lo, hi = (i, j) if verdict else (j, i)
         lower[lo] = True
-        s_hi = 0.5 + 0.5 * min(1.0, conf)
+        s_hi = 0.5 + 0.5 * conf
         score[hi] = min(score[hi], s_hi)
         score[lo] = min(score[lo], 1.0 - s_hi)
-        details[i]["pairs"].append((j, "lower" if i_low else "upper", ri, rj))
-        details[j]["pairs"].append((i, "upper" if i_low else "lower", rj, ri))
-    # self check: diffused clusters of a part's own edges (covered by something unmatched)
-    for i, m in enumerate(matches):
-        if lower[i]:
-            continue
-        # only points whose position is trusted: the chambers (fitted locally) and
-        # tube segments fitted well; the neck follows the global pose and is off
-        # when the part bends
-        tube = m.extra.get("is_tube", np.zeros(len(base[i]), bool))
-        lab = np.full(len(base[i]), -1)
-        lab[:len(m.extra["labels"])] = m.extra["labels"]
-        trust = ~tube & np.isin(lab, (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER))
-        if "tube_seg" in m.extra:
-            ts = np.asarray(m.extra["tube_scores"])
-            trust = trust | (m.extra["is_tube"] & (ts[m.extra["tube_seg"]] >= 0.6))
-        # points on or near a matched neighbour are the pair rule's evidence (an upper
-        # wall crossing a lower part's dark wall loses contrast there); this check is
-        # for covers that were not matched
-        b = np.where(trust & ~near_matched[i], base[i], np.nan)
-        blurred = _diffused_cluster(m.extra["pts"], m.extra["crisp"], b, self_ratio)
-        if blurred:
-            lower[i] = True
-            score[i] = min(score[i], 0.25)
-            details[i]["self_blur"] = True
     return ["lower" if lw else "upper" for lw in lower], score, details
 
 
-def _diffused_cluster(pts, crisp, base, self_ratio, cell_px=28, min_pts=10, frac=0.7) -> bool:
-    valid = np.isfinite(crisp) & np.isfinite(base) & (base > 0)
-    if valid.sum() < 50:
-        return False
-    p = pts[valid]
-    r = crisp[valid] / base[valid]
-    key = np.floor(p / cell_px).astype(np.int64)
-    k = key[:, 0] * 100003 + key[:, 1]
-    uniq, inv = np.unique(k, return_inverse=True)
-    tot = np.bincount(inv)
-    bad = np.bincount(inv, weights=(r < self_ratio).astype(float))
-    return bool(np.any((bad >= min_pts) & (bad >= frac * tot)))
-
-
 # -- the paper's judge ------------------------------------------------------------------
-def overlap_roi(m: Match) -> tuple:
+def overlap_roi(m: Match, model: DripModel | None = None) -> tuple:
     """Eq. 9: the overlap ROI around the Step 4 rectangle, as a cv2 RotatedRect.
 
     Length_ROI = Length' (1 + H2) / H1, Width_ROI = Width' (1 + W2) / W1, same centre
     and angle (the Row/Column relations of Eq. 9 keep the centre fixed).  The
     scale factor of Eq. 9 is already in the matched rectangle.
     """
-    (cx, cy), (a, b), ang = m.rect
+    (cx, cy), (a, b), ang = m.rect if model is None else step4_rect(model, m)
     if a >= b:
         L, W, ang_l = a, b, ang
     else:
@@ -298,9 +533,10 @@ def entropy_bits(gray: np.ndarray, mask: np.ndarray | None = None) -> float:
     return float(-(p * np.log2(p)).sum())
 
 
-def paper_overlap_score(pyr: Pyramid, m: Match) -> tuple[float, float, float]:
+def paper_overlap_score(pyr: Pyramid, m: Match, model: DripModel | None = None
+                        ) -> tuple[float, float, float]:
     """(OverlapScore, Sharpness, Entropy) of one part in its ROI (Eqs. 10-12)."""
-    roi = overlap_roi(m)
+    roi = overlap_roi(m, model)
     box = cv2.boxPoints(roi)
     x0, y0 = np.floor(box.min(0)).astype(int)
     x1, y1 = np.ceil(box.max(0)).astype(int) + 1
@@ -318,10 +554,10 @@ def paper_overlap_score(pyr: Pyramid, m: Match) -> tuple[float, float, float]:
 
 
 def judge_paper(model: DripModel, matches: list[Match], pyr: Pyramid):
-    """Layer per match by the paper's rule (Eq. 13) on every overlapping pair."""
-    scores = [paper_overlap_score(pyr, m) for m in matches]
+    """Layer per match by the paper's rule (Eq. 13) on every intersecting pair."""
+    scores = [paper_overlap_score(pyr, m, model) for m in matches]
     lower = [False] * len(matches)
-    for i, j, _ in overlapping_pairs(model, matches):
+    for i, j, _ in find_pairs(model, matches, pyr.image)[0]:
         if scores[i][0] > scores[j][0]:
             lower[j] = True
         else:

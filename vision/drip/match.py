@@ -50,6 +50,43 @@ def gradients(gray: np.ndarray, sigma: float = 1.0, mag_min: float = 4.0):
     return cv2.multiply(dx, inv), cv2.multiply(dy, inv), mag
 
 
+def noise_floor(mag: np.ndarray, teach_mag: float, k_noise: float = 3.0,
+                k_teach: float = 0.08) -> float:
+    """Gradient magnitude below which a pixel's direction is noise: ``k_noise`` x the
+    patch's median magnitude (most of a patch is backlight: its median is the noise's
+    level), but at least ``k_teach`` x the taught edges' median magnitude.  Low enough
+    that an edge blurred under another part still votes with its direction."""
+    return max(k_noise * float(np.median(mag[::3, ::3])), k_teach * float(teach_mag))
+
+
+def edge_strength(ux, uy, mag, pts: np.ndarray, dirs: np.ndarray, off) -> np.ndarray:
+    """Edge strength of each template point: the largest gradient component along
+    the point's own edge normal (polarity kept) within +-2 px along that normal.
+
+    Using the component, not the magnitude, keeps a sharp edge of *another* part
+    crossing this one from counting as this part's edge.  ``ux``, ``uy`` unit
+    directions (any threshold), ``mag`` magnitude; ``off`` (x0, y0) of the patch.
+    NaN outside the patch and within 3 px of its border (unknown, not weak).
+    """
+    h, w = mag.shape
+    best = np.full(len(pts), -1.0, np.float32)
+    seen = np.zeros(len(pts), bool)
+    for t in (-2, -1, 0, 1, 2):
+        x = np.rint(pts[:, 0] + t * dirs[:, 0] - off[0]).astype(np.int64)
+        y = np.rint(pts[:, 1] + t * dirs[:, 1] - off[1]).astype(np.int64)
+        ok = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        v = np.full(len(pts), -1.0, np.float32)
+        xo, yo = x[ok], y[ok]
+        v[ok] = np.maximum(0.0, mag[yo, xo] * (ux[yo, xo] * dirs[ok, 0] + uy[yo, xo] * dirs[ok, 1]))
+        seen |= ok
+        best = np.maximum(best, v)
+    best[~seen] = np.nan
+    x0 = pts[:, 0] - off[0]
+    y0 = pts[:, 1] - off[1]
+    best[(x0 < 3) | (x0 > w - 4) | (y0 < 3) | (y0 > h - 4)] = np.nan
+    return best
+
+
 def rot(deg):
     a = np.radians(deg)
     return np.cos(a), np.sin(a)
@@ -151,19 +188,18 @@ def _block_sums(uxf, uyf, w, h, base, dirs, c, s, sc, ox, oy):
 
 
 def grid(center, dxy, dth):
-    """All poses center + (dx, dy, dth) for dx, dy in ``dxy`` and dth in ``dth``; (P, 3).
-
-    Angles in degrees, x right, y down, positive turns +x toward +y.
-    """
+    """All poses center + (dx, dy, dth) for dx, dy in ``dxy`` and dth in ``dth``; (P, 3),
+    x outermost, angle innermost.  Angles in degrees, x right, y down, positive turns
+    +x toward +y."""
     cx, cy, ct = center
-    dx = np.asarray(dxy, float)
-    dt = np.asarray(dth, float)
-    n, m = len(dx), len(dt)
-    out = np.empty((n * n * m, 3))
-    out[:, 0] = np.repeat(cx + dx, n * m)
-    out[:, 1] = np.tile(np.repeat(cy + dx, m), n)
-    out[:, 2] = np.tile(ct + dt, n * n)
-    return out
+    d = np.asarray(dxy, float)
+    t = np.asarray(dth, float)
+    n, m = len(d), len(t)
+    out = np.empty((n, n, m, 3))
+    out[..., 0] = (cx + d)[:, None, None]
+    out[..., 1] = (cy + d)[None, :, None]
+    out[..., 2] = (ct + t)[None, None, :]
+    return out.reshape(-1, 3)
 
 
 def hill_climb(ux, uy, pts, dirs, pose, stages, offset=(0.0, 0.0), pivot=None, scale=1.0):
@@ -326,25 +362,37 @@ def peaks(acc: np.ndarray, fg_idx: np.ndarray, shape, angles: np.ndarray, min_vo
     dil = cv2.dilate(mx, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
     ys, xs = np.nonzero((mx >= dil) & (mx >= min_votes))
     order = np.argsort(-mx[ys, xs])[:max_n]
-    lut = np.full(h * w, -1, np.int64)
+    if len(order) == 0:
+        return []
+    ys, xs = ys[order], xs[order]
+    # the 3x3 neighbourhood's votes per angle, all peaks at once (cells off the foreground
+    # count nothing)
+    lut = np.full(h * w + 1, len(fg_idx), np.int64)
     lut[fg_idx] = np.arange(len(fg_idx))
+    accp = np.vstack([acc, np.zeros((1, T), acc.dtype)])
+    nb = []
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            yy, xx = ys + dy, xs + dx
+            ok = (yy >= 0) & (yy < h) & (xx >= 0) & (xx < w)
+            nb.append(np.where(ok, lut[np.clip(yy, 0, h - 1) * w + np.clip(xx, 0, w - 1)],
+                               len(fg_idx)))
+    col = accp[np.stack(nb, 1)].sum(1) / 3.0                       # (N, T)
+    col = col + 0.5 * np.roll(col, 1, axis=1) + 0.5 * np.roll(col, -1, axis=1)
     step = angles[1] - angles[0] if len(angles) > 1 else 360.0
+    r = np.arange(len(ys))
+    t = np.argmax(col, axis=1)
+    vm, v0, vp = col[r, (t - 1) % T], col[r, t], col[r, (t + 1) % T]
+    den = vm - 2 * v0 + vp
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dt = np.where(den < 0, 0.5 * (vm - vp) / den, 0.0)
+    far = np.abs((np.arange(T)[None, :] - t[:, None] + T / 2) % T - T / 2) * step >= 60
+    t2 = np.argmax(np.where(far, col, -1), axis=1)
+    c2 = col[r, t2]
     out = []
-    for j in order:
-        y, x = int(ys[j]), int(xs[j])
-        nb = [lut[yy * w + xx] for yy in range(max(0, y - 1), min(h, y + 2))
-              for xx in range(max(0, x - 1), min(w, x + 2))]
-        nb = [c for c in nb if c >= 0]
-        col = acc[nb].sum(0) / 3.0 if nb else np.zeros(T, np.float32)
-        col = col + 0.5 * np.roll(col, 1) + 0.5 * np.roll(col, -1)
-        t = int(np.argmax(col))
-        vm, v0, vp = col[(t - 1) % T], col[t], col[(t + 1) % T]
-        den = vm - 2 * v0 + vp
-        dt = 0.5 * (vm - vp) / den if den < 0 else 0.0
-        out.append((float(x), float(y), float(angles[t] + dt * step), float(mx[y, x])))
-        far = np.abs((np.arange(T) - t + T / 2) % T - T / 2) * step >= 60
-        if far.any() and v0 > 0:
-            t2 = int(np.argmax(np.where(far, col, -1)))
-            if col[t2] >= 0.5 * v0:
-                out.append((float(x), float(y), float(angles[t2]), float(mx[y, x]) * col[t2] / v0))
+    for i in range(len(ys)):
+        x, y, m_ = float(xs[i]), float(ys[i]), float(mx[ys[i], xs[i]])
+        out.append((x, y, float(angles[t[i]] + dt[i] * step), m_))
+        if v0[i] > 0 and far[i].any() and c2[i] >= 0.5 * v0[i]:
+            out.append((x, y, float(angles[t2[i]]), m_ * float(c2[i] / v0[i])))
     return out
