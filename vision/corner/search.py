@@ -93,7 +93,6 @@ def _arm_scores(model, roi, lev, x, y, a, polarity):
 
 EDGE_Z = 3.0         # a segment whose edge contrast is this many noise sigmas is an edge
 EDGE_SIDE_PX = 6.0   # the gradient this far to either side of an edge is its background
-RAMP_SIDE = 0.5      # a segment whose gradient this far to both sides keeps this share is a ramp
 EXT_SHARE = 0.7      # this share of an arm's taught extension must carry its edge
 
 
@@ -109,7 +108,7 @@ def _segment_noise(sigma_px: float, seg_px: int = 24) -> float:
     return float(m.std())
 
 
-def _arm_edge_z(model, roi, x, y, a, sigma_img, polarity, with_ramps=False):
+def _arm_edge_z(model, roi, x, y, a, sigma_img, polarity):
     """Each arm's share of 24 px segments that carry an edge above this image's noise:
     per segment min(1, z / EDGE_Z), z = |mean gradient across the arm| over its noise (the
     sensor sigma through the gradient filter, averaged along the segment); polarity free
@@ -133,12 +132,11 @@ def _arm_edge_z(model, roi, x, y, a, sigma_img, polarity, with_ramps=False):
     c0, cp, cm = across(0.0), across(EDGE_SIDE_PX), across(-EDGE_SIDE_PX)
     sig_seg = max(sigma_img, 0.3) * _segment_noise(float(model.smooth_sigma))
     ids, n = model.segments(pts, 0)
-    out, ramps = [], []
+    out = []
     for k in (0, 1):
         sel = lab == k
         if not sel.any():
             out.append(0.0)
-            ramps.append(0.0)
             continue
         cnt = np.bincount(ids[sel], minlength=n).astype(float)
         ok = cnt >= 6
@@ -147,14 +145,8 @@ def _arm_edge_z(model, roi, x, y, a, sigma_img, polarity, with_ramps=False):
         m = sg * mean[0] - 0.5 * (np.abs(mean[1]) + np.abs(mean[2]))
         # the difference of three segment means: its noise is about 1.2 times one's
         z = m / (1.2 * sig_seg * np.sqrt(24.0 / cnt[ok]))
-        # a ramp: the gradient EDGE_SIDE_PX to *both* sides, with the edge's own sign, is
-        # still half of the one at the line (an edge diffused under the plate, a shading);
-        # a neighbouring edge on one side only is not a ramp
-        z0 = sg * mean[0] / (sig_seg * np.sqrt(24.0 / cnt[ok]))
-        ramp = (z0 >= EDGE_Z) & (np.minimum(sg * mean[1], sg * mean[2]) >= RAMP_SIDE * sg * mean[0])
         out.append(float(np.mean(np.clip(z / EDGE_Z, 0.0, 1.0))) if ok.any() else 0.0)
-        ramps.append(float(ramp.mean()) if ok.any() else 0.0)
-    return (out, ramps) if with_ramps else out
+    return out
 
 
 RESEAT_BELOW = 0.9    # candidates scoring below this try their arms moved inward
@@ -220,11 +212,9 @@ def _shape_score(model, roi, x, y, a, polarity, ext=None, roi1=None, sigma_img=N
     lens = model.arm_frame()[3]
     f0 = _arm_scores(model, roi, 0, x, y, a, polarity)
     f1 = _arm_scores(model, roi1, 1, x, y, a, polarity) if roi1 is not None else [0.0, 0.0]
-    fz, ramp = _arm_edge_z(model, roi, x, y, a, sigma_img, polarity, True) if sigma_img else ([0.0, 0.0], [0.0, 0.0])
+    fz = _arm_edge_z(model, roi, x, y, a, sigma_img, polarity) if sigma_img else [0.0, 0.0]
     for k in (0, 1):
-        # the unit gradients' cosines cannot tell a ramp from an edge: an arm's segments
-        # that are ramps (something diffused, not an edge in focus) do not support it
-        fk = max(max(f0[k], f1[k]) * (1.0 - ramp[k]), fz[k])
+        fk = max(f0[k], f1[k], fz[k])
         fe, le = ext_sc[k]
         # a plate's edge runs on as far as the teach saw it (as far as this image shows);
         # a pad's, a label's or a small part's ends: the arm's score is scaled down by how
