@@ -23,6 +23,8 @@ from pathlib import Path
 from typing import Any, Callable
 
 from controller.devices.registry import check_url
+from controller.opcua.security import check_hash
+from controller.opcua.settings import check_url as check_opcua_url
 from cellctl.errors import ConfigError
 
 _MISSING = object()
@@ -254,6 +256,28 @@ SCHEMA: dict[str, Any] = {
         "rotate_points": Field("int", 9, min=1, max=100,
                                doc="grid points at which every angle is repeated"),
         "verify_poses": Field("int", 3, min=0, max=50),
+    },
+    "opcua": {
+        "url": Field("str", "", check=check_opcua_url,
+                     doc="opc.tcp://HOST:PORT of the cell's OPC UA server (docs/OPCUA.md); "
+                         "\"\" = none (`cellctl run --opcua URL` also starts it)"),
+        "application_uri": Field("str", "", doc="the server's application URI (\"\" = "
+                                                "urn:cellctl:CELL.NAME); the certificate "
+                                                "must carry it"),
+        "certificate": Field("str", "opcua/server_cert.der",
+                             doc="the server's certificate (DER, relative to data_dir), "
+                                 "written by `cellctl opcua make-cert`"),
+        "private_key": Field("str", "opcua/server_key.pem",
+                             doc="its private key (PEM, relative to data_dir)"),
+        "anonymous": Field("bool", True, doc="anonymous sessions may read and subscribe"),
+        "commands": Field("bool", False, doc="offer the Stop and Reset methods to "
+                                             "authenticated users"),
+        "alarm_history": Field("int", 100, min=1, max=10000,
+                               doc="faults kept in Admin.AlarmHistory"),
+        "users": Table({
+            "password_hash": Field("str", secret=True, check=check_hash,
+                                   doc="scrypt hash of `cellctl opcua hash-password`"),
+        }, doc="users who may log in (and call Stop / Reset when commands is on)"),
     },
 }
 

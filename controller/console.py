@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 #: packages whose DEBUG records the log file keeps (libraries: INFO and above)
 OWN_PACKAGES = ("cellctl", "controller", "vision", "calib", "mocks", "benchmarks")
 #: libraries that log at INFO on every state change or request: WARNING in the file
-CHATTY_LIBRARIES = ("transitions", "pymodbus", "matplotlib", "PIL", "asyncio")
+CHATTY_LIBRARIES = ("transitions", "pymodbus", "matplotlib", "PIL", "asyncio", "asyncua")
 FILE_FORMAT = "%(asctime)s %(levelname)s %(name)s [%(threadName)s]: %(message)s"
 LOG_MAX_BYTES_DEFAULT = 5 * 1024 * 1024
 LOG_BACKUPS_DEFAULT = 5

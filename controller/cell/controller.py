@@ -87,6 +87,9 @@ class CellController:
         self.worker: Worker | None = None
         self._armed = False              # CYCLE_REQ seen low since the last request
         self._reset_edge = False         # FAULT_RESET rising edge pending
+        #: who stopped the cell from outside the PLC (:meth:`request_stop`), "" = nobody
+        self.remote_stop = ""
+        self._auto_seen: bool | None = None   # the unit mode last told to the observers
         self._done = self._result_ok = False
         self._exec_s = 0.0
         self._t_state = time.monotonic()
@@ -116,6 +119,40 @@ class CellController:
     def ctx(self):
         """The running (or last) cycle's context."""
         return self.jobs.ctx
+
+    # -- commands from outside the PLC (an OPC UA client; any thread) ---------------------
+    def request_stop(self, who: str) -> tuple[bool, str]:
+        """A Stop from outside the PLC: acts as the PLC's STOP (a cycle in progress holds
+        with the robot stopped, between cycles the cell goes to Stopped) until
+        :meth:`request_reset`.  Returns ``(accepted, what the cell does)``."""
+        if self.remote_stop:
+            return True, f"already stopped by {self.remote_stop}"
+        self.remote_stop = who or "a remote client"
+        log.warning("stop requested by %s (cell %s)", self.remote_stop, self.state)
+        self._wake.set()
+        if self.state in _BUSY:
+            return True, "the cycle holds (robot stopped); Reset releases it"
+        return True, "the cell goes to Stopped; Reset releases it"
+
+    def request_reset(self, who: str) -> tuple[bool, str]:
+        """A Reset from outside the PLC: releases a :meth:`request_stop`; in Aborted it is
+        the PLC's FAULT_RESET edge (Clearing, when the PLC link and heartbeat are
+        healthy).  Returns ``(accepted, what the cell does)``."""
+        if self.remote_stop:
+            log.warning("stop by %s released by %s", self.remote_stop, who)
+            self.remote_stop = ""
+            self._wake.set()
+            return True, "stop released; the cell resets when the PLC gives AUTO"
+        if self.state == "Aborted":
+            if not (self.inp.link_ok and self.inp.heartbeat_ok):
+                return False, ("a fault reset needs a live PLC (link up, heartbeat changing): "
+                               + (self.inp.link_error or
+                                  f"heartbeat unchanged for {self.inp.heartbeat_age_s:.1f} s"))
+            log.warning("fault %d reset requested by %s", self.fault_code, who)
+            self._reset_edge = True
+            self._wake.set()
+            return True, f"fault {self.fault_code} reset: Clearing"
+        return False, f"nothing to reset (cell {self.state}, not stopped remotely)"
 
     # -- lifecycle ------------------------------------------------------------------------
     @property
@@ -222,6 +259,10 @@ class CellController:
         now = time.monotonic()
         dt, self._last_tick = now - self._last_tick, now
         ok = self.inp.poll(self.plc)
+        auto = bool(self.inp.link_ok and self.inp.level(C.AUTO))
+        if auto != self._auto_seen:
+            self._auto_seen = auto
+            notify(self.observers, "mode_changed", "AUTO" if auto else "MAINTENANCE")
         if now >= self._next_hb:
             self.out.report.heartbeat = (self.out.report.heartbeat + 1) & 0xFFFF
             self._next_hb = now + HEARTBEAT_PERIOD_S
@@ -420,7 +461,7 @@ class CellController:
 
     def _auto_ok(self) -> bool:
         return (self.inp.link_ok and self.inp.heartbeat_ok and self.inp.level(C.AUTO)
-                and not self.inp.level(C.STOP))
+                and not self.inp.level(C.STOP) and not self.remote_stop)
 
     def _ready_now(self) -> bool:
         return (self.state == "Idle" and not self._finishing and self._auto_ok() and self._armed
@@ -428,7 +469,10 @@ class CellController:
                 and self.fault_code == 0)
 
     def _not_ready_reason(self) -> str:
-        return self.inp.not_ready_reason(calibrated=self._calibrated)
+        why = self.inp.not_ready_reason(calibrated=self._calibrated)
+        if not self.remote_stop:
+            return why
+        return f"stopped by {self.remote_stop}" + ("" if why == "cell was not ready" else f", {why}")
 
     def _compose_status(self) -> None:
         self.out.report.status = status_bits(

@@ -1,7 +1,8 @@
 """What the cell publishes: the cycle report and the observers that are told.
 
 A :class:`CellObserver` is told, from the controller's PLC loop thread, when
-the outer state changes, when the PLC requests a cycle, when a cycle ends (with
+the outer state changes, when the unit mode (the PLC's AUTO) changes, when the PLC
+requests a cycle, when a cycle ends (with
 its frames), when a fault is raised and when the run ends.  An operator screen
 (HMI), an OPC UA server or a recorder subscribes with
 :meth:`controller.cell.controller.CellController.add_observer` (or
@@ -51,6 +52,10 @@ class CellObserver:
 
     def state_changed(self, state: str, packml: int) -> None:
         """The outer machine entered ``state`` (PackML number ``packml``)."""
+
+    def mode_changed(self, mode: str) -> None:
+        """The unit mode changed: ``"AUTO"`` while the PLC gives AUTO over a live link,
+        ``"MAINTENANCE"`` otherwise (told once at the first PLC poll, then on each change)."""
 
     def cycle_started(self, report: CycleReport) -> None:
         """The PLC requested a cycle (called before the request is checked)."""

@@ -85,11 +85,13 @@ class CellRun:
     inject : InjectionPlan or None (simulated cell only).
     products : PRODUCT numbers the PLC requests (the simulated cell's calibration).
     wizard_stream : where the --auto wizard prints (default: the log).
+    observers : CellObservers told from the controller's start (an OPC UA server).
     """
 
     def __init__(self, cfg: dict, *, sim=None, cycles: int | None = None, inject=None,
-                 products: tuple[int, ...] = (0,), wizard_stream=None):
+                 products: tuple[int, ...] = (0,), wizard_stream=None, observers=()):
         self.cfg = cfg
+        self.observers = tuple(observers)
         self.sim = sim
         self.wizard_stream = wizard_stream
         self.cycles = cycles
@@ -139,7 +141,8 @@ class CellRun:
         def start_hook(rep):
             plan.on_cycle_start(rep, sim, cfg)
         hook = start_hook if (plan is not None and sim is not None) else None
-        self.session = CellSession(cfg, on_cycle=self._q.put, on_cycle_start=hook).start()
+        self.session = CellSession(cfg, on_cycle=self._q.put, on_cycle_start=hook,
+                                   observers=self.observers).start()
         self._controller = self.session.controller
         self._controller.stop_after(self.cycles)
 

@@ -36,6 +36,7 @@ COMMAND_MODULES = (
     "controller.cli.optics_cmd",
     "controller.cli.calibrate_cmd",
     "controller.cli.run_cmd",
+    "controller.cli.opcua_cmd",
     "controller.cli.log_cmd",
     "controller.cli.diagram_cmd",
 )

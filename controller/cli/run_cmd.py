@@ -2,6 +2,7 @@
 
     cellctl run [--config C] [--recipe dp|drip] [--cycles N] [--json] [--plc URL]
                 [--robot URL] [--camera NAME=URL] [--light URL] [--inject SPEC] [--seed S]
+                [--opcua opc.tcp://HOST:PORT]
 
 With no config: the embedded simulated cell (devices started by cellctl, a
 calibration made with the wizard's --auto when none exists), cycles driven by
@@ -12,7 +13,10 @@ its handshake (RESULT_ACK awaited, DONE cleared), then READY and AUTO drop
 and the heartbeat stops before the devices close (a second Ctrl-C stops at
 once).  ``--json``: one line per cycle (``cycle, seq, recipe, result, result_code, fault_code,
 iterations, residual_mm, residual_deg, cycle_s, vision_ms``, plus
-``true_residual_mm`` / ``true_pick_ok`` with simulated devices).
+``true_residual_mm`` / ``true_pick_ok`` with simulated devices).  ``--opcua URL``
+(or ``[opcua] url``) serves the cell's PackML state, counts, alarms and results over
+OPC UA for the run (docs/OPCUA.md); it is started before the cell and stopped after
+the devices close, and a server that may not start ends the run before anything moves.
 
 What the operator sees (stderr; the cycle lines on stdout): the log file's
 name first, the products that are not taught, on a terminal one live line
@@ -27,6 +31,7 @@ clean end above.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -58,6 +63,9 @@ def register(subparsers) -> None:
                         "(pstop, estop, robot-drop, plc-heartbeat, plc-drop, camera-timeout, "
                         "camera-corrupt, calib-damage)")
     p.add_argument("--seed", type=int, default=7, help="simulated cell seed")
+    p.add_argument("--opcua", metavar="URL", default=None,
+                   help="serve the cell over OPC UA at opc.tcp://HOST:PORT (overrides "
+                        "opcua.url; off loopback it needs `cellctl opcua make-cert`)")
     add_device_overrides(p)
     p.set_defaults(func=run)
 
@@ -216,6 +224,8 @@ def run(args) -> int:
     plan = InjectionPlan(parse_spec(args.inject), seed=args.seed) if args.inject else None
     if args.cycles is not None and args.cycles < 1:
         raise ConfigError(f"must be >= 1, got {args.cycles}", key="--cycles")
+    from controller.opcua.settings import settings_from_config
+    opcua = settings_from_config(cfg, args.opcua)     # refused here, before anything starts
     start_run_log(cfg)
     requests = CellRun.plc_requests(args.recipe, args.cycles, (args.product,))
     # SIGTERM (a service manager, `kill`) ends the run as Ctrl-C does: cleanly
@@ -224,17 +234,33 @@ def run(args) -> int:
     except ValueError:          # not the main thread (an embedding program): its own policy
         old_term = None
     try:
-        with simulation(cfg, seed=args.seed, plc_requests=requests) as sim:
-            return _run(args, cfg, sim, plan)
+        with _opcua_server(opcua, cfg) as server, \
+                simulation(cfg, seed=args.seed, plc_requests=requests) as sim:
+            return _run(args, cfg, sim, plan, server)
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
 
 
-def _run(args, cfg, sim, plan) -> int:
+@contextlib.contextmanager
+def _opcua_server(settings, cfg):
+    """The run's OPC UA server (None when not asked for), stopped after the run."""
+    if settings is None:
+        yield None
+        return
+    from controller.opcua.server import OpcuaServer
+    server = OpcuaServer(settings, cfg).start()
+    console().line(settings.describe())
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+def _run(args, cfg, sim, plan, server=None) -> int:
     from controller.cell.runner import CellRun, summary
     run_ = CellRun(cfg, sim=sim, cycles=args.cycles, inject=plan, products=(args.product,),
-                   wizard_stream=sys.stderr)
+                   wizard_stream=sys.stderr, observers=[server] if server else ())
     interrupted = ""
     json_out = _stdout_for_json_only() if args.json else None
     handler = console_handler()
@@ -252,6 +278,8 @@ def _run(args, cfg, sim, plan) -> int:
             raise OutputClosed() from None
     try:
         with run_:
+            if server is not None:
+                server.attach(run_.controller)
             report_readiness(run_.session)
             live = _LiveLine(run_).start()
             try:
