@@ -11,7 +11,8 @@ from controller.config import _MISSING, SCHEMA, Field, Table, default_config_tex
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "CONFIG.md"
 # tables of named entries and the placeholder the page writes for the name
-PLACEHOLDERS = {"cameras": "NAME", "dp.products": "N", "dp.products.N.cameras": "NAME"}
+PLACEHOLDERS = {"cameras": "NAME", "dp.products": "N", "dp.products.N.cameras": "NAME",
+                "opcua.users": "NAME"}
 
 
 def _schema_keys(schema=SCHEMA, prefix="") -> dict[str, Field]:

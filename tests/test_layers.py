@@ -43,7 +43,8 @@ CONTROLLER_IMPORTS = (
     "controller.wizard, controller.wizard_dp, controller.wizard_drip, "
     "controller.devices.robot_ur, controller.devices.plc_modbus, "
     "controller.devices.light_serial, controller.devices.camera_file, "
-    "controller.devices.camera_opencv; "
+    "controller.devices.camera_opencv, controller.opcua.server, controller.opcua.space, "
+    "controller.opcua.nodes, controller.opcua.publisher, controller.cli.opcua_cmd; "
     "from controller.cli import build_parser; build_parser()")
 
 

@@ -80,7 +80,8 @@ def _hash_password(args) -> int:
 
 
 def node_table() -> str:
-    """The markdown table of every node the server builds (what docs/OPCUA.md shows)."""
+    """The markdown table of every node a server with Stop and Reset builds (what
+    docs/OPCUA.md shows between its ``nodes`` markers)."""
     import asyncio
 
     from controller.opcua import space
@@ -89,15 +90,10 @@ def node_table() -> str:
         from asyncua import Server
         srv = Server()
         await srv.init()
-        await space.build(srv, cell_name="cell", alarm_history=100,
-                          commands={"Stop": _none, "Reset": _none})
-    if not space.DOCS:
-        asyncio.run(build())
-    rows = ["| node (browse path below Objects/PackMLObjects) | ns | type | meaning |",
-            "|---|---|---|---|"]
-    for d in space.DOCS:
-        rows.append(f"| `{d.path}` | {d.ns} | {d.type} | {d.meaning} |")
-    return "\n".join(rows) + "\n"
+        sp = await space.build(srv, cell_name="cell", alarm_history=100,
+                               commands={"Stop": _none, "Reset": _none})
+        return space.markdown_table(sp.docs)
+    return asyncio.run(build())
 
 
 async def _none(parent):

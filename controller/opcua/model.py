@@ -1,10 +1,9 @@
 """What of OPC 30050 (PackML over OPC UA) the server builds, as plain data.
 
-The address space is built by code (:mod:`controller.opcua.space`), not by importing the
-OPC Foundation's ``Opc.Ua.PackML.NodeSet2.xml`` (docs/OPCUA.md says why): the types and
-states it uses carry the namespace URI and the numeric NodeIds of that nodeset, so a
-client that knows the companion specification by NodeId finds them where it expects
-them.  Everything here is data; nothing talks to asyncua.
+The types come from the OPC Foundation's ``Opc.Ua.PackML.NodeSet2.xml`` (vendored in
+``controller/opcua/nodeset/``, :mod:`controller.opcua.space` imports it); the numbers
+below are that nodeset's NodeIds (``tests/test_opcua_server.py`` checks them against
+it), which the instance refers to.  Everything here is data; nothing talks to asyncua.
 
 PackML state numbers are the cell's own (:data:`controller.cell.machine.STATE_NUMBERS`,
 the PLC's STATE register HR 29); OPC 30050 nests them in three state machines::

@@ -1,7 +1,7 @@
 """The cell's instance of PackMLBaseObjectType: every node, its type and its meaning.
 
 The calls below are the node table of docs/OPCUA.md (``cellctl opcua nodes`` prints it
-from :data:`controller.opcua.space.DOCS`, which these calls fill).  Paths are below
+from :attr:`controller.opcua.space.Space.docs`, which these calls fill).  Paths are below
 ``Objects/PackMLObjects/Cell``; ``ns`` PackML is OPC 30050's namespace, cellctl the
 cell's own additions, 0 the OPC UA base namespace.
 """
@@ -12,7 +12,7 @@ from asyncua import ua
 
 from controller.opcua import model as M
 from controller.opcua.space import (_ANALOG, _BASE_OBJECT, _FSV_TYPE, _RANGE, NO_TIME, V,
-                                    Space, _doc)
+                                    Space)
 
 P, C, Z = "PackML", "cellctl", "0"
 SPEED_RANGE = ua.Range(Low=0.0, High=120.0)
@@ -72,7 +72,8 @@ async def _status(sp: Space, p: int) -> None:
     await sp.var("Status", "RecipeNumber", C, V.Int32, 0, "Int32",
                  "its PLC RECIPE number (1 dp, 2 drip; 0 none yet)")
     await sp.var("Status", "Product", C, V.String, "", "String",
-                 "its product (dp: the `[dp.products.N]` key; drip: default)")
+                 "its product: the PLC's PRODUCT number as text (dp: the "
+                 "`[dp.products.N]` key; the drip recipe does not use it)")
     await sp.var("Status", "ProductName", C, V.String, "", "String",
                  "the product's name (dp: `dp.products.N.name`, e.g. 65-inch)")
 
@@ -159,7 +160,8 @@ async def _state_machines(sp: Space, commands: dict | None) -> None:
                      "NodeId[]", "the states of this machine", rank=1,
                      dims=[len(sp.state_ids[sm])])
         await sp.var(path, "AvailableTransitions", Z, V.NodeId, [], "NodeId[]",
-                     "empty: the transitions are not modelled (docs/OPCUA.md)", rank=1, dims=[0])
+                     "empty: the cell lists no transitions (its type's are in the nodeset)",
+                     rank=1, dims=[0])
     if commands:
         ms = sp.ids["BaseStateMachine/MachineState"]
         node = sp.server.get_node(ms)
@@ -175,7 +177,7 @@ async def _state_machines(sp: Space, commands: dict | None) -> None:
             sp.ids[key] = (await node.add_method(
                 ua.NodeId(f"Cell.{key.replace('/', '.')}", sp.c), ua.QualifiedName(name, sp.p),
                 commands[name], [], [])).nodeid
-            _doc(f"Cell/{key}", P, "Method", doc)
+            sp.doc(f"Cell/{key}", P, "Method", doc)
 
 
 async def _result(sp: Space) -> None:

@@ -194,8 +194,8 @@ def make_certificate(cert_path: Path, key_path: Path, *, application_uri: str,
             names.append(x509.DNSName(h))
     key = generate_private_key()
     cert = generate_self_signed_app_certificate(
-        key, common_name, {"O": "cellctl"}, names, extended=[ExtendedKeyUsageOID.SERVER_AUTH],
-        days=int(days))
+        key, common_name, {"organizationName": "cellctl"}, names,
+        extended=[ExtendedKeyUsageOID.SERVER_AUTH], days=int(days))
     cert_path.parent.mkdir(parents=True, exist_ok=True)
     key_path.parent.mkdir(parents=True, exist_ok=True)
     key_path.touch(mode=0o600, exist_ok=True)

@@ -69,6 +69,10 @@ class OpcuaServer(CellObserver):
     def start(self) -> "OpcuaServer":
         """Listen on ``settings.url``; raises CellError (one line) when it cannot."""
         s = self.settings
+        if s.secure_only and not s.has_certificate:      # settings made by hand: same rule
+            raise ConfigError(f"{s.url} is not a loopback address: the OPC UA server needs "
+                              f"its certificate {s.certificate} and key {s.private_key} "
+                              "(`cellctl opcua make-cert`)", key="opcua.certificate")
         if s.has_certificate:
             why = certificate_problem(s.certificate, s.private_key, s.application_uri)
             if why:

@@ -1,30 +1,36 @@
-"""The address space: the PackML types of OPC 30050 and the cell's instance, by code.
+"""The address space: OPC 30050's nodeset for the types, the cell's instance by code.
 
 :func:`build` adds to a started-up (``init``-ed) asyncua server:
 
-* in the PackML namespace (:data:`~controller.opcua.model.PACKML_NS`), with the numeric
-  NodeIds of the OPC Foundation's nodeset: the data types ProductionMaintenanceModeEnum,
-  PackMLCountDataType and PackMLAlarmDataType, the reference types HasAlarm,
-  HasAlarmHistory and HasStopReason, the object types PackMLBaseObjectType,
-  PackMLStatusObjectType, PackMLAdminObjectType, the three state machine types with
-  their states (and StateNumbers), and the PackMLObjects folder under Objects;
+* the OPC Foundation's ``Opc.Ua.PackML.NodeSet2.xml`` (vendored unchanged in
+  ``nodeset/``, namespace :data:`~controller.opcua.model.PACKML_NS`): the data types
+  (PackMLCountDataType, PackMLAlarmDataType, ProductionMaintenanceModeEnum, ...), the
+  reference types (HasAlarm, HasAlarmHistory, HasStopReason, ...), the object types,
+  the three state machine types with their states, StateNumbers and transitions, and
+  the PackMLObjects folder under Objects;
 * in the cell's namespace (:data:`~controller.opcua.model.CELL_NS`), string NodeIds
   named by their browse path (``Cell.Admin.ProdProcessedCount``): the instance
   ``Objects/PackMLObjects/Cell`` of PackMLBaseObjectType with the members this cell
   fills (PackML browse names in the PackML namespace) and the cell's own additions
   (the state number and name, the recipe and product, plain counters and the last
-  cycle's result) in its own namespace.
+  cycle's result, browse names in its own namespace).
+
+The instance is built member by member, not by asyncua's instantiate: that copies the
+type's mandatory members only, among them six methods (SetUnitMode, SetMachSpeed,
+SetProduct, SetParameter, RemoteCommand, SetInterlock) through which a plant system
+could command the cell, which this server must not offer; and it leaves out the
+optional members the cell fills (the counts, the alarms, the times).
 
 Every variable is read-only; its Description attribute is the meaning column of the
-node table (:data:`DOCS`, printed by ``cellctl opcua nodes`` and kept in
-docs/OPCUA.md).  The type nodes carry no instance declarations: the instance holds
-its members (docs/OPCUA.md, "What of OPC 30050 is covered").
+node table (:attr:`Space.docs`, printed by ``cellctl opcua nodes`` and kept in
+docs/OPCUA.md).
 """
 
 from __future__ import annotations
 
 import datetime as dt
 from dataclasses import dataclass
+from pathlib import Path
 
 from asyncua import ua
 
@@ -33,10 +39,11 @@ from controller.opcua import model as M
 UTC = dt.timezone.utc
 NO_TIME = dt.datetime(1601, 1, 1, tzinfo=UTC)     # OPC UA's zero DateTime ("unused")
 V = ua.VariantType
-_BASE_OBJECT, _FOLDER, _FSM_TYPE, _STATE_TYPE = 58, 61, 2771, 2307
+_BASE_OBJECT = 58
 _BASE_VAR, _PROPERTY, _ANALOG, _FSV_TYPE = 63, 68, 2368, 2760
-_HAS_COMPONENT, _HAS_PROPERTY, _ORGANIZES, _HAS_SUBTYPE = 47, 46, 35, 45
-_STRUCTURE, _ENUMERATION, _UTCTIME, _EUINFO, _RANGE = 22, 29, 294, 887, 884
+_HAS_COMPONENT, _HAS_PROPERTY, _RANGE = 47, 46, 884
+#: OPC 30050's nodeset, vendored unchanged (its licence and source: nodeset/LICENSE.txt)
+NODESET = Path(__file__).resolve().parent / "nodeset" / "Opc.Ua.PackML.NodeSet2.xml"
 
 
 @dataclass(frozen=True)
@@ -49,14 +56,12 @@ class NodeDoc:
     meaning: str
 
 
-#: (path, ns, type, meaning) of Objects/PackMLObjects/Cell and every node below it, in order
-DOCS: list[NodeDoc] = []
-
-
-def _doc(path: str, ns: str, typ: str, meaning: str) -> str:
-    if all(d.path != path for d in DOCS):
-        DOCS.append(NodeDoc(path, ns, typ, meaning))
-    return meaning
+def markdown_table(docs: list[NodeDoc]) -> str:
+    """The node table of docs/OPCUA.md (what ``cellctl opcua nodes`` prints)."""
+    rows = ["| node (browse path below Objects/PackMLObjects) | ns | type | meaning |",
+            "|---|---|---|---|"]
+    rows += [f"| `{d.path}` | {d.ns} | {d.type} | {d.meaning} |" for d in docs]
+    return "\n".join(rows) + "\n"
 
 
 class Space:
@@ -69,12 +74,13 @@ class Space:
         self.vtypes: dict[str, ua.VariantType] = {}
         self.p = self.c = 0
         self.state_ids: dict[str, dict[str, ua.NodeId]] = {}
-        self._next_p = 100000      # helper nodes of the PackML namespace: clear of the nodeset's ids
+        #: (path, ns, type, meaning) of Objects/PackMLObjects/Cell and every node below it
+        self.docs: list[NodeDoc] = []
 
-    def helper_id(self) -> ua.NodeId:
-        """A NodeId in the PackML namespace for a node the nodeset numbers otherwise."""
-        self._next_p += 1
-        return ua.NodeId(self._next_p, self.p)
+    def doc(self, path: str, ns: str, typ: str, meaning: str) -> str:
+        """Add the node table's row of ``path``; returns ``meaning`` (the Description)."""
+        self.docs.append(NodeDoc(path, ns, typ, meaning))
+        return meaning
 
     # -- low-level node creation -------------------------------------------------------------
     async def _add(self, item: ua.AddNodesItem) -> ua.NodeId:
@@ -107,74 +113,16 @@ class Space:
             Historizing=False, MinimumSamplingInterval=0.0)
         return await self._add(item)
 
-    async def _type(self, parent: int, num: int, name: str, node_class=ua.NodeClass.ObjectType,
-                    ns: int | None = None) -> ua.NodeId:
-        ns = self.p if ns is None else ns
-        item = ua.AddNodesItem(RequestedNewNodeId=ua.NodeId(num, ns),
-                               BrowseName=ua.QualifiedName(name, ns),
-                               ParentNodeId=ua.NodeId(parent), NodeClass=node_class,
-                               ReferenceTypeId=ua.NodeId(_HAS_SUBTYPE))
-        attrs = {ua.NodeClass.ObjectType: ua.ObjectTypeAttributes,
-                 ua.NodeClass.DataType: ua.DataTypeAttributes,
-                 ua.NodeClass.ReferenceType: ua.ReferenceTypeAttributes}[node_class]
-        kw = {"InverseName": ua.LocalizedText(f"{name}Of")} \
-            if node_class == ua.NodeClass.ReferenceType else {}
-        item.NodeAttributes = attrs(DisplayName=ua.LocalizedText(name),
-                                    Description=ua.LocalizedText(name), IsAbstract=False,
-                                    WriteMask=0, UserWriteMask=0, **kw)
-        return await self._add(item)
-
-    # -- the PackML types ----------------------------------------------------------------------
-    async def build_types(self) -> None:
-        srv, p = self.server, self.p
-        mode_enum = await self._type(_ENUMERATION, M.DATATYPE_IDS["ProductionMaintenanceModeEnum"],
-                                     "ProductionMaintenanceModeEnum", ua.NodeClass.DataType)
-        edef = ua.EnumDefinition(Fields=[ua.EnumField(Name=n, Value=v, DisplayName=ua.LocalizedText(n))
-                                         for v, n in M.MODES.items()])
-        await srv.get_node(mode_enum).write_data_type_definition(edef)
-        await self._variable(mode_enum, self.helper_id(), ua.QualifiedName("EnumStrings", 0),
-                             ua.Variant([ua.LocalizedText(n) for n in M.MODES.values()],
-                                        V.LocalizedText), ua.NodeId(21), typedef=_PROPERTY,
-                             ref=_HAS_PROPERTY, rank=1, dims=[len(M.MODES)])
-        i32, s, b = ua.NodeId(6), ua.NodeId(12), ua.NodeId(1)
-        await self._struct("PackMLAlarmDataType", 74, [
-            ("ID", i32), ("Value", i32), ("Message", s), ("Category", i32),
-            ("DateTime", ua.NodeId(_UTCTIME)), ("AckDateTime", ua.NodeId(_UTCTIME)),
-            ("Trigger", b)])
-        await self._struct("PackMLCountDataType", 69, [
-            ("ID", i32), ("Name", s), ("Unit", ua.NodeId(_EUINFO)), ("Count", i32),
-            ("AccCount", i32)])
-        for name, num in M.REFTYPE_IDS.items():
-            await self._type(_HAS_COMPONENT, num, name, ua.NodeClass.ReferenceType)
-        for name in ("PackMLBaseObjectType", "PackMLStatusObjectType", "PackMLAdminObjectType"):
-            await self._type(_BASE_OBJECT, M.TYPE_IDS[name], name)
+    # -- the PackML types: the OPC Foundation's nodeset -------------------------------------
+    async def load_types(self) -> None:
+        """Import the vendored ``Opc.Ua.PackML.NodeSet2.xml`` (types, states, data types,
+        reference types and the PackMLObjects folder) and make its structures known."""
+        await self.server.import_xml(str(NODESET))
+        self.p = await self.server.get_namespace_index(M.PACKML_NS)
         for sm in (M.BASE, M.MACHINE, M.EXECUTE):
-            tid = await self._type(_FSM_TYPE, M.TYPE_IDS[sm], sm)
-            self.state_ids[sm] = {}
-            for state, (num, number) in M.STATES[sm].items():
-                sid = await self._object(tid, ua.NodeId(num, p), ua.QualifiedName(state, p),
-                                         ua.NodeId(_STATE_TYPE))
-                await self._variable(sid, self.helper_id(), ua.QualifiedName("StateNumber", 0),
-                                     ua.Variant(number, V.UInt32), ua.NodeId(7),
-                                     typedef=_PROPERTY, ref=_HAS_PROPERTY)
-                self.state_ids[sm][state] = sid
-        await srv.load_data_type_definitions()
-
-    async def _struct(self, name: str, enc_num: int, fields: list[tuple[str, ua.NodeId]]) -> None:
-        p = self.p
-        tid = await self._type(_STRUCTURE, M.DATATYPE_IDS[name], name, ua.NodeClass.DataType)
-        item = ua.AddNodesItem(RequestedNewNodeId=ua.NodeId(enc_num, p),
-                               BrowseName=ua.QualifiedName("Default Binary", 0), ParentNodeId=tid,
-                               ReferenceTypeId=ua.NodeId(38), NodeClass=ua.NodeClass.Object,
-                               TypeDefinition=ua.NodeId(76))
-        item.NodeAttributes = ua.ObjectAttributes(DisplayName=ua.LocalizedText("Default Binary"))
-        enc = await self._add(item)
-        sdef = ua.StructureDefinition(
-            DefaultEncodingId=enc, BaseDataType=ua.NodeId(_STRUCTURE),
-            StructureType=ua.StructureType.Structure,
-            Fields=[ua.StructureField(Name=n, DataType=t, ValueRank=-1, IsOptional=False)
-                    for n, t in fields])
-        await self.server.get_node(tid).write_data_type_definition(sdef)
+            self.state_ids[sm] = {state: ua.NodeId(num, self.p)
+                                  for state, (num, _) in M.STATES[sm].items()}
+        await self.server.load_data_type_definitions()
 
     # -- the instance --------------------------------------------------------------------------
     async def var(self, parent_key: str, name: str, ns: str, vtype: ua.VariantType, value,
@@ -191,7 +139,7 @@ class Space:
             variant, datatype or ua.NodeId(vtype.value), rank=rank, dims=dims,
             typedef=typedef or (_PROPERTY if prop else _BASE_VAR),
             ref=ref or (_HAS_PROPERTY if prop else _HAS_COMPONENT),
-            doc=_doc(f"Cell/{key}", ns, typ, doc)), vtype
+            doc=self.doc(f"Cell/{key}", ns, typ, doc)), vtype
         return self.ids[key]
 
     async def obj(self, parent_key: str | None, name: str, ns: str, typedef: ua.NodeId,
@@ -201,7 +149,8 @@ class Space:
         parent = self.ids[parent_key] if parent_key is not None else ua.NodeId(72, self.p)
         nodeid = ua.NodeId(f"Cell.{key.replace('/', '.')}".rstrip("."), self.c)
         self.ids[key] = await self._object(parent, nodeid, ua.QualifiedName(name, nsi), typedef,
-                                           ref=ref, doc=_doc(f"Cell/{key}".rstrip("/"), ns, typ, doc))
+                                           ref=ref, doc=self.doc(f"Cell/{key}".rstrip("/"), ns, typ,
+                                                                  doc))
         return self.ids[key]
 
     def t(self, name: str) -> ua.NodeId:
@@ -209,15 +158,11 @@ class Space:
 
 
 async def build(server, *, cell_name: str, alarm_history: int, commands=None) -> Space:
-    """Build the types and the instance on ``server``; ``commands``: ``{"Stop": coroutine
-    function, "Reset": ...}`` or None (no methods)."""
+    """Load the PackML types and build the instance on ``server``; ``commands``:
+    ``{"Stop": coroutine function, "Reset": ...}`` or None (no methods)."""
     from controller.opcua.nodes import build_instance
     sp = Space(server)
-    sp.p = await server.register_namespace(M.PACKML_NS)
+    await sp.load_types()
     sp.c = await server.register_namespace(M.CELL_NS)
-    await sp._object(ua.NodeId(85), ua.NodeId(72, sp.p), ua.QualifiedName("PackMLObjects", sp.p),
-                     ua.NodeId(_FOLDER), ref=_ORGANIZES,
-                     doc="the PackML machines of this server (OPC 30050)")
-    await sp.build_types()
     await build_instance(sp, cell_name=cell_name, alarm_history=alarm_history, commands=commands)
     return sp
