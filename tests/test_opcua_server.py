@@ -129,6 +129,7 @@ def test_every_state_change_reaches_a_subscriber_in_order_and_within_100_ms(serv
     got = asyncio.run(run())
     assert [v for _, v, _ in got] == [n for _, n in SEQUENCE]
     late = [t - src.timestamp() for t, _, src in got]
+    print("state change to subscriber, ms (sorted):", sorted(round(x * 1000) for x in late))
     # the cell's time of the change (SourceTimestamp) to the subscriber's callback
     assert statistics.median(late) < 0.1, [round(x * 1000) for x in late]
     assert max(late) < 1.0, [round(x * 1000) for x in late]
