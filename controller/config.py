@@ -269,6 +269,9 @@ SCHEMA: dict[str, Any] = {
                                  "written by `cellctl opcua make-cert`"),
         "private_key": Field("str", "opcua/server_key.pem",
                              doc="its private key (PEM, relative to data_dir)"),
+        "client_certificates": Field("str", "opcua/clients",
+                                     doc="folder of the client certificates: trusted/ "
+                                         "(accepted on Sign&Encrypt) and rejected/"),
         "anonymous": Field("bool", True, doc="anonymous sessions may read and subscribe"),
         "commands": Field("bool", False, doc="offer the Stop and Reset methods to "
                                              "authenticated users"),

@@ -1,7 +1,8 @@
 """The OPC UA server's security rules (issue 13): off loopback no start without a
 certificate (one clear line, nothing started), `cellctl opcua make-cert` and
 `hash-password`, and a server that treats its address as off loopback offers only
-Basic256Sha256 Sign&Encrypt, which a client with its own certificate then uses."""
+Basic256Sha256 Sign&Encrypt, refuses a client certificate that is not in its trust list
+(saving it to rejected/) and accepts it once it has been moved to trusted/."""
 
 from __future__ import annotations
 
@@ -103,9 +104,10 @@ def test_hash_password_prints_a_hash_that_verifies_and_refuses_a_short_password(
     assert "at least 8 characters" in capsys.readouterr().err
 
 
-def test_off_loopback_only_basic256sha256_sign_and_encrypt_is_offered_and_it_works(
+def test_off_loopback_only_sign_and_encrypt_is_offered_to_trusted_client_certificates(
         config_file, tmp_path, monkeypatch, capsys):
     from asyncua import Client, ua
+    from asyncua.ua.uaerrors import BadCertificateUntrusted
     from asyncua.crypto.cert_gen import (dump_private_key_as_pem, generate_private_key,
                                          generate_self_signed_app_certificate)
     from cryptography import x509
@@ -131,6 +133,7 @@ def test_off_loopback_only_basic256sha256_sign_and_encrypt_is_offered_and_it_wor
     (tmp_path / "client.der").write_bytes(cert.public_bytes(serialization.Encoding.DER))
     (tmp_path / "client.pem").write_bytes(dump_private_key_as_pem(key))
     url = s.url
+    clients = resolve_path(cfg, cfg["opcua"]["client_certificates"])
 
     async def scenario():
         probe = Client(url, timeout=10)
@@ -140,11 +143,20 @@ def test_off_loopback_only_basic256sha256_sign_and_encrypt_is_offered_and_it_wor
         with pytest.raises(ua.UaError, match="No matching endpoints"):   # none without security
             await plain.connect()
         await plain.disconnect()
-        c = Client(url, timeout=10)
-        c.application_uri = client_uri
-        await c.set_security_string(f"Basic256Sha256,SignAndEncrypt,{tmp_path / 'client.der'},"
-                                    f"{tmp_path / 'client.pem'}")
-        async with c:
+        async def secure_client():
+            c = Client(url, timeout=10)
+            c.application_uri = client_uri
+            await c.set_security_string(f"Basic256Sha256,SignAndEncrypt,"
+                                        f"{tmp_path / 'client.der'},{tmp_path / 'client.pem'}")
+            return c
+        c = await secure_client()
+        with pytest.raises(BadCertificateUntrusted):       # not in the trust list yet
+            await c.connect()
+        await c.disconnect()
+        (rejected,) = list((clients / "rejected").glob("*.der"))
+        (clients / "trusted").mkdir()
+        rejected.rename(clients / "trusted" / rejected.name)   # the integrator trusts it
+        async with await secure_client() as c:
             ns = await c.get_namespace_index("urn:cellctl:opcua")
             state = await c.get_node(ua.NodeId("Cell.Status.StateCurrentName", ns)).read_value()
         return offered, state

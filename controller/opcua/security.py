@@ -11,6 +11,7 @@
   space; a method call (Stop, Reset) only an authenticated user, and only when
   ``opcua.commands`` is on.  The user of a call is kept in :data:`CALLER` for the
   method (the same request's task).
+* :class:`TrustedClients` is the trust list of client application certificates.
 * :func:`make_certificate` writes the self-signed application instance certificate
   (OPC 10000-6 6.2.2) with the server's application URI, :func:`certificate_problem`
   says what is wrong with one before the server starts.
@@ -246,3 +247,60 @@ def certificate_problem(cert_path: Path, key_path: Path, application_uri: str) -
                 f", the server's application URI is {application_uri}: run `cellctl opcua "
                 "make-cert --force`")
     return None
+
+
+# -- client application certificates ------------------------------------------------------------
+class TrustedClients:
+    """asyncua certificate validator: the trust list of client application certificates.
+
+    A client that opens a session on the Sign&Encrypt endpoint is accepted only when its
+    certificate (DER or PEM, any file name) is in ``folder/trusted``, read again at each
+    new session (trusting a client needs no restart); an unknown or expired one is
+    refused (BadCertificateUntrusted / BadCertificateTimeInvalid) and an unknown one is
+    written to ``folder/rejected/<SHA-1 thumbprint>.der``, the usual OPC UA workflow: the
+    integrator moves it to ``trusted/``.  Sessions without security present no
+    certificate and are not checked here (they exist only on loopback).
+    """
+
+    def __init__(self, folder: Path):
+        self.trusted, self.rejected = Path(folder) / "trusted", Path(folder) / "rejected"
+
+    def fingerprints(self) -> set[bytes]:
+        from cryptography import x509
+        from cryptography.hazmat.primitives import hashes
+        out = set()
+        for p in sorted(self.trusted.glob("*")) if self.trusted.is_dir() else []:
+            try:
+                data = p.read_bytes()
+                cert = x509.load_pem_x509_certificate(data) if data.lstrip().startswith(
+                    b"-----BEGIN") else x509.load_der_x509_certificate(data)
+            except (OSError, ValueError) as exc:
+                log.warning("OPC UA: %s in the trusted clients is no certificate (%s)", p, exc)
+                continue
+            out.add(cert.fingerprint(hashes.SHA256()))
+        return out
+
+    async def __call__(self, cert, app_description) -> None:
+        from asyncua import ua
+        from asyncua.common.utils import ServiceError
+        from cryptography.hazmat.primitives import hashes
+        thumb = cert.fingerprint(hashes.SHA1()).hex()
+        app = getattr(app_description, "ApplicationUri", None) or "?"
+        now = time.time()
+        if not (cert.not_valid_before_utc.timestamp() <= now
+                <= cert.not_valid_after_utc.timestamp()):
+            log.warning("OPC UA: client %s refused: its certificate %s is not valid now", app,
+                        thumb)
+            raise ServiceError(ua.StatusCodes.BadCertificateTimeInvalid)
+        if cert.fingerprint(hashes.SHA256()) in self.fingerprints():
+            return
+        from cryptography.hazmat.primitives import serialization
+        try:
+            self.rejected.mkdir(parents=True, exist_ok=True)
+            path = self.rejected / f"{thumb}.der"
+            path.write_bytes(cert.public_bytes(serialization.Encoding.DER))
+        except OSError as exc:
+            path = f"(not saved: {exc})"
+        log.warning("OPC UA: client %s refused: certificate %s is not trusted; to trust it, "
+                    "move %s to %s", app, thumb, path, self.trusted)
+        raise ServiceError(ua.StatusCodes.BadCertificateUntrusted)

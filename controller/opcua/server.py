@@ -26,7 +26,8 @@ import time
 
 from cellctl.errors import CellError, ConfigError
 from controller.cell.observer import CellObserver
-from controller.opcua.security import CALLER, CellPermissions, CellUsers, certificate_problem
+from controller.opcua.security import (CALLER, CellPermissions, CellUsers, TrustedClients,
+                                       certificate_problem)
 from controller.opcua.settings import OpcuaSettings
 from controller.opcua.tally import CellTally, counts_from_log
 
@@ -193,6 +194,8 @@ class OpcuaServer(CellObserver):
             if s.has_certificate:
                 await server.load_certificate(str(s.certificate))
                 await server.load_private_key(str(s.private_key))
+                if s.client_certificates is not None:
+                    server.set_certificate_validator(TrustedClients(s.client_certificates))
             server.set_security_policy(policies,
                                        permission_ruleset=CellPermissions(s.commands))
             tokens = ([ua.AnonymousIdentityToken] if s.anonymous else []) + \

@@ -71,6 +71,7 @@ class OpcuaSettings:
     anonymous: bool
     commands: bool
     users: dict[str, str] = field(default_factory=dict)     # name -> scrypt hash
+    client_certificates: Path | None = None   # trusted/ and rejected/ client certificates
     alarm_history: int = 100
     cell_name: str = "cell"
     log_db: Path | None = None
@@ -125,6 +126,7 @@ def settings_from_config(cfg: dict, url: str | None = None) -> OpcuaSettings | N
         private_key=resolve_path(cfg, o["private_key"]),
         anonymous=bool(o["anonymous"]), commands=bool(o["commands"]),
         users={name: u["password_hash"] for name, u in o["users"].items()},
+        client_certificates=resolve_path(cfg, o["client_certificates"]),
         alarm_history=int(o["alarm_history"]), cell_name=cfg["cell"]["name"],
         log_db=resolve_path(cfg, cfg["cell"]["log_db"]))
     if s.secure_only and not s.has_certificate:
