@@ -205,7 +205,11 @@ def test_accumulated_counts_start_from_the_cycle_log_and_counts_from_the_servers
         c = await _connect(served["url"])
         try:
             await c.load_data_type_definitions()
-            await asyncio.sleep(0.2)
+            cycle = await _node(c, "LastResult/Cycle")
+            for _ in range(50):                 # written by the server's loop: at most 5 s
+                if await cycle.read_value() == 1:
+                    break
+                await asyncio.sleep(0.1)
             return {k: await (await _node(c, k)).read_value() for k in (
                 "Admin/ProdProcessedCount", "Admin/ProdDefectiveCount", "Admin/AccCountOk",
                 "Admin/CountOk", "LastResult/X_mm", "LastResult/PartsUpper")}
