@@ -83,10 +83,20 @@ def test_with_another_plc_the_cell_follows_it_and_starts_no_emulator(config_file
 
 
 def test_text_mode_prints_a_status_line_per_cycle_and_the_summary(config_file, capsys):
+    import socket
+    import threading
+    with socket.socket() as s:          # and --opcua: the server runs beside the cell
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
     rc = main(["run", "--config", str(config_file), "--cycles", "1", "--inject",
-               "calib-damage@cycle=1"])
+               "calib-damage@cycle=1", "--opcua", f"opc.tcp://127.0.0.1:{port}"])
     cap = capsys.readouterr()
     out = cap.out
+    assert f"OPC UA server opc.tcp://127.0.0.1:{port}: no security (loopback); " \
+        "anonymous read-only" in cap.err
+    assert not any(t.name == "opcua-server" for t in threading.enumerate())   # stopped
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))     # and its port closed
     assert "cycle 1 (seq 1) dp FAULT fault 5: calibration file" in out
     assert "summary: 1 cycle: 0 OK, 0 NG" in out and "1 faulted" in out
     assert "injected: calib-damage@cycle=1" in out
