@@ -224,6 +224,50 @@ def test_accumulated_counts_start_from_the_cycle_log_and_counts_from_the_servers
     assert (v["LastResult/X_mm"], v["LastResult/PartsUpper"]) == (650.5, 1)
 
 
+def test_results_that_follow_each_other_faster_than_the_server_writes_all_arrive_in_order(
+        served):
+    from controller.cell.observer import CycleReport
+    server = served["server"]
+
+    class Handler:
+        def __init__(self):
+            self.got = []
+
+        def datachange_notification(self, node, value, data):
+            self.got.append((node.nodeid.Identifier.rsplit(".", 1)[-1], value))
+
+    def cell_loop():                # three results back to back, no pause between them
+        for i, result in ((10, "ok"), (11, "ng"), (12, "ok")):
+            server.cycle_finished(CycleReport(cycle=i, seq=i, recipe="drip", product="0",
+                                              result=result, cycle_s=1.0), {})
+
+    async def run():
+        c = await _connect(served["url"])
+        try:
+            h = Handler()
+            sub = await c.create_subscription(20, h)
+            await sub.subscribe_data_change([await _node(c, "LastResult/Cycle"),
+                                             await _node(c, "LastResult/Result")],
+                                            queuesize=100)
+            await asyncio.sleep(0.3)
+            h.got.clear()
+            t = threading.Thread(target=cell_loop)
+            t.start()
+            await asyncio.get_running_loop().run_in_executor(None, t.join)
+            for _ in range(50):
+                if ("Cycle", 12) in h.got:
+                    break
+                await asyncio.sleep(0.1)
+            await asyncio.sleep(0.1)
+            await sub.delete()
+            return h.got
+        finally:
+            await c.disconnect()
+    got = asyncio.run(run())
+    assert [v for k, v in got if k == "Cycle"] == [10, 11, 12]
+    assert [v for k, v in got if k == "Result"][-2:] == ["ng", "ok"]   # 10's ok may repeat
+
+
 def test_every_node_below_the_cell_is_browsable_and_listed_in_docs_opcua(served):
     from asyncua import ua
     from controller.opcua.space import markdown_table

@@ -1,7 +1,8 @@
 """Writes what the cell did into the address space (the server's event loop only).
 
-:meth:`Publisher.state` writes one state change (every one, in order: the state nodes
-come from the event, never from a later snapshot); :meth:`Publisher.refresh` writes
+:meth:`Publisher.state` writes one state change and :meth:`Publisher.result` one
+cycle's result (every one, in order: from the event, never from a later snapshot, which
+may already hold the next); :meth:`Publisher.refresh` writes
 everything else from a :meth:`~controller.opcua.tally.CellTally.snapshot`, only the
 values that changed (a subscriber is told of a change, never of a repeat).  Each
 value carries the cell's time of the change as its SourceTimestamp.
@@ -84,7 +85,7 @@ class Publisher:
                            M.STATES[sm][name][1] if name else 0, t)
 
     async def refresh(self, snap: dict, t: dt.datetime | None = None) -> None:
-        """Everything but the state nodes, from ``snap``."""
+        """Everything but the state and the result nodes, from ``snap``."""
         put = self.put
         await put("Status/UnitModeCurrent", int(snap["mode"]), t)
         await put("Status/UnitModeCurrentName", M.MODES.get(int(snap["mode"]), "Invalid"), t)
@@ -99,8 +100,6 @@ class Publisher:
         await self._counts(snap, t)
         await self._alarms(snap, t)
         await self._times(snap, t)
-        if snap["last_result"] is not None:
-            await self._result(snap["last_result"], t)
 
     def _product_name(self, recipe: str, product: str) -> str:
         if recipe == "dp":
@@ -137,7 +136,9 @@ class Publisher:
         await self.put("Admin/StateCumulativeTime",
                        [[seconds(v) for v in row] for row in snap["state_cumulative_s"]], t)
 
-    async def _result(self, r: dict, t) -> None:
+    async def result(self, r: dict, t) -> None:
+        """Write one cycle's result (every one, in order: from the event, never from a
+        later snapshot, which may already hold the next cycle's)."""
         fields = (("Cycle", int(r["cycle"])), ("Seq", int(r["seq"])), ("Recipe", r["recipe"]),
                   ("Product", str(r["product"])), ("Result", r["result"]),
                   ("ResultCode", int(r["result_code"])), ("FaultCode", int(r["fault_code"])),

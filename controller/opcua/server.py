@@ -5,7 +5,8 @@ observer call (the cell's PLC loop thread) updates the :class:`~controller.opcua
 under its lock and hands the event to the server's loop with
 ``loop.call_soon_threadsafe`` -- it never waits for the server, so the cycle's timing
 does not see it.  The loop writes the event into the address space at once (every state
-change, in order) and asyncua's subscriptions take it to the clients at their
+change and every cycle result, in order, from the event itself) and asyncua's
+subscriptions take it to the clients at their
 publishing interval; the times and speeds are refreshed every second besides.
 
     server = OpcuaServer(settings, cfg).start()      # listening, or a one-line CellError
@@ -148,8 +149,7 @@ class OpcuaServer(CellObserver):
 
     def cycle_finished(self, report, frames: dict) -> None:
         with self._lock:
-            self.tally.on_cycle_finished(report)
-            self._push("cycle")
+            self._push("cycle", self.tally.on_cycle_finished(report))
 
     def fault(self, code: int, message: str) -> None:
         with self._lock:
@@ -238,6 +238,8 @@ class OpcuaServer(CellObserver):
                 t, kind, *args = item
                 if kind == "state":
                     await pub.state(args[0], args[1], _utc(t))
+                elif kind == "cycle":
+                    await pub.result(args[0], _utc(t))
                 await pub.refresh(self.tally.snapshot(), _utc(t))
             except Exception:            # one bad write must not end the server
                 log.exception("OPC UA: publishing %s failed", item[1])

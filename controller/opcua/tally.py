@@ -135,7 +135,7 @@ class CellTally:
             self.cycle = {"cycle": report.cycle, "seq": report.seq, "recipe": report.recipe,
                           "product": report.product}
 
-    def on_cycle_finished(self, report) -> None:
+    def on_cycle_finished(self, report) -> dict:
         o = report.outcome
         res = {"cycle": report.cycle, "seq": report.seq, "recipe": report.recipe,
                "product": report.product, "result": report.result,
@@ -160,6 +160,7 @@ class CellTally:
                 self._ends.append(self._clock())
             if report.result == "ok":
                 self._ok_cycle_s.append(float(report.cycle_s))
+        return dict(res)
 
     def on_fault(self, code: int, message: str) -> dict:
         with self._lock:
