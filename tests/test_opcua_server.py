@@ -34,18 +34,20 @@ def free_port() -> int:
 
 
 class FakeController:
-    """What the server calls for Stop / Reset (CellController.request_stop / _reset)."""
+    """What the server calls for Stop / Reset: the cell's LocalCommands (controller.local),
+    here one that records the calls, accepts the Stop and refuses the Reset."""
 
     def __init__(self):
-        self.calls: list[tuple[str, str]] = []
+        self.calls: list[tuple[str, str, str]] = []
+        self.local = self
 
-    def request_stop(self, who):
-        self.calls.append(("stop", who))
-        return True, "the cell goes to Stopped; Reset releases it"
-
-    def request_reset(self, who):
-        self.calls.append(("reset", who))
-        return False, "nothing to reset (cell Idle, not stopped remotely)"
+    def submit(self, command, user, role, args=None, timeout_s=3.0):
+        from controller.cell.commands import CommandRefused
+        self.calls.append((command, user, role))
+        if command == "reset":
+            raise CommandRefused("nothing to reset: the cell is Idle and not faulted")
+        return {"command": command, "user": user, "accepted": True,
+                "message": "stop: the cell goes to Stopped; Reset releases it"}
 
 
 def cell_cfg(tmp: Path, **opcua) -> dict:
@@ -178,8 +180,8 @@ def test_an_authenticated_user_may_call_stop_and_reset_and_is_named_but_may_not_
         finally:
             await c.disconnect()
     last = asyncio.run(run())
-    assert served["fake"].calls == [("stop", "OPC UA user alice"),
-                                    ("reset", "OPC UA user alice")]
+    assert served["fake"].calls == [("stop", "OPC UA user alice", "operator"),
+                                    ("reset", "OPC UA user alice", "operator")]
     assert re.search(r"Reset by alice: refused: nothing to reset", last), last
 
 

@@ -165,14 +165,16 @@ async def _state_machines(sp: Space, commands: dict | None) -> None:
     if commands:
         ms = sp.ids["BaseStateMachine/MachineState"]
         node = sp.server.get_node(ms)
-        for name, doc in (("Stop", "as the PLC's STOP, latched until Reset: a cycle in progress "
-                                   "holds (robot stopped), between cycles the cell goes to "
-                                   "Stopped. Only an authenticated user (`[opcua.users]`); "
-                                   "BadInvalidState when refused"),
-                          ("Reset", "releases a remote Stop; in Aborted the PLC's FAULT_RESET "
-                                    "edge (Clearing; needs a live PLC link). Only an "
-                                    "authenticated user; BadInvalidState when there is "
-                                    "nothing to reset")):
+        for name, doc in (("Stop", "the operator screen's Stop (controller.cell.commands): as "
+                                   "the PLC's STOP, latched until Reset (or the screen's "
+                                   "Unhold): a cycle in progress holds (robot stopped), "
+                                   "between cycles the cell goes to Stopped. Only an "
+                                   "authenticated user (`[opcua.users]`); BadInvalidState "
+                                   "when refused"),
+                          ("Reset", "the screen's Reset: releases that Stop; in Aborted the "
+                                    "PLC's FAULT_RESET edge (Clearing; needs a live PLC "
+                                    "link). Only an authenticated user; BadInvalidState when "
+                                    "there is nothing to reset")):
             key = f"BaseStateMachine/MachineState/{name}"
             sp.ids[key] = (await node.add_method(
                 ua.NodeId(f"Cell.{key.replace('/', '.')}", sp.c), ua.QualifiedName(name, sp.p),

@@ -112,7 +112,7 @@ class OpcuaServer(CellObserver):
         self.stop()
 
     def attach(self, controller) -> "OpcuaServer":
-        """Stop and Reset (when ``opcua.commands`` is on) act on ``controller``."""
+        """Stop and Reset (when ``opcua.commands`` is on) go to ``controller.local``."""
         self.controller = controller
         return self
 
@@ -245,15 +245,24 @@ class OpcuaServer(CellObserver):
                 log.exception("OPC UA: publishing %s failed", item[1])
 
     def _method(self, command: str):
+        """Stop / Reset: the operator screen's commands, through the cell's one rule of
+        what a local command may do (:class:`controller.cell.commands.LocalCommands`,
+        decided in the PLC loop's tick; the caller's session is an authenticated user)."""
         from asyncua import ua
 
         async def call(parent):
+            from controller.cell.commands import CommandRefused
             user = CALLER.get() or "?"
-            ctl = self.controller
-            if ctl is None:
+            local = getattr(self.controller, "local", None)
+            if local is None:
                 ok, msg = False, "the cell is not running yet"
             else:
-                ok, msg = getattr(ctl, f"request_{command}")(f"OPC UA user {user}")
+                try:
+                    entry = await asyncio.get_running_loop().run_in_executor(
+                        None, local.submit, command, f"OPC UA user {user}", "operator")
+                    ok, msg = True, str(entry["message"])
+                except CommandRefused as exc:
+                    ok, msg = False, exc.message
             when = dt.datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
             self.last_command = (f"{when} {command.capitalize()} by {user}: "
                                  f"{'accepted' if ok else 'refused'}: {msg}")
