@@ -170,8 +170,9 @@ def markdown(r: dict) -> str:
     return "\n".join([
         "## OPC UA server (`benchmarks/bench_opcua.py`, issue 13)",
         "",
-        f"{machine_line()}; load average {r['load'][0]:.1f} -> {r['load'][1]:.1f} (other "
-        "sessions running).  Command: `.venv/bin/python -m benchmarks.bench_opcua "
+        f"{machine_line()}; load average {r['load'][0]:.1f} -> {r['load'][1]:.1f} (the "
+        "machine is shared with other sessions).  Command: `.venv/bin/python -m "
+        "benchmarks.bench_opcua "
         f"--cycles {r['cycles']}`.",
         "",
         f"{r['cycles']} synthetic cycles, {r['changes']} state changes 5 to 40 ms apart from "
