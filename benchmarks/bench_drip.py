@@ -16,6 +16,14 @@ image of one part with its grasp point and angle, ``judge_drip`` on every scene)
   scenes of that design (1-6 parts, lighting levels in turn with randomized
   backlight and ambient light, up to half a chamber hidden, a few parts cut by
   the frame border or bent to scrap).
+* ``heldout``: K designs of another supplier drawn by
+  :func:`mocks.drip_heldout.random_heldout_design` (a second, independently written
+  generator: swept bodies, hollow-cylinder transmission, drip spike / filter /
+  meniscus / ring, haze and a refracted sharp share beneath, non-uniform aged
+  backlight, cool ambient light, pillbox defocus, Bayer demosaicing, gamma, JPEG,
+  parts cut by the border), each taught on one part of its own and judged on S
+  scenes (1-6 parts).  Nothing in vision/ was developed on it: its figures are the
+  estimate of performance on unseen parts.
 * ``validation``: a folder named on the command line holding ``truth.json``, a
   training image and scenes (an independent generator's parts; nothing in the
   repo reads it by default).
@@ -47,6 +55,8 @@ import numpy as np
 
 from benchmarks.report import machine_line, write_section
 from cellctl.errors import CellError
+from mocks.drip_heldout import (heldout_scene, heldout_teach_scene, heldout_truth,
+                                random_heldout_design, render_heldout)
 from mocks.drip_part import DripPartSpec, random_design, random_part_shape
 from mocks.drip_scene import (family_scene, random_drip_scene, random_lighting,
                               render_drip_scene, teach_scene, truth)
@@ -236,6 +246,28 @@ def family_random(n_designs: int, n_scenes: int, seed: int, log=print):
     return recs
 
 
+def family_heldout(n_designs: int, n_scenes: int, seed: int, log=print):
+    rng = np.random.default_rng(seed + 2)
+    recs = []
+    for k in range(n_designs):
+        design = random_heldout_design(rng)
+        ts = heldout_teach_scene(rng, design)
+        t = heldout_truth(ts)[0]
+        try:
+            model = teach_drip(render_heldout(ts), (t["x"], t["y"]), t["angle_deg"])
+        except CellError as exc:   # a design that cannot be taught is a finding, not a crash
+            log(f"heldout design {k}: teach failed: {exc}")
+            recs.append(dict(teach_failed=str(exc), design=k))
+            continue
+        for s in range(n_scenes):
+            sc = heldout_scene(rng, design, LIGHTS[s % 3])
+            r = judge_image(model, render_heldout(sc), heldout_truth(sc), sc.lighting)
+            r["design"] = k
+            recs.append(r)
+        log(f"heldout design {k + 1}/{n_designs}: {n_scenes} scenes")
+    return recs
+
+
 def load_validation(folder: Path):
     """(teach dict, [(name, lighting, truth list)]) of a validation folder."""
     meta = json.loads((folder / "truth.json").read_text("utf-8"))
@@ -317,7 +349,7 @@ def report(results: dict, cmd: str, load, extra_notes: str = "") -> str:
          f"Command: `{cmd}`", "",
          "Families (benchmarks/bench_drip.py docstring): `lighting` = the renderer's default "
          "design per lighting level (issue 4's figures); `random` = designs drawn at random, "
-         "each taught on one part of its own; `validation` = the folder named on the command "
+         "each taught on one part of its own; `heldout` = another supplier's designs from a second, independently written generator (mocks/drip_heldout.py) that nothing in vision/ was developed on: the estimate of unseen performance; `validation` = the folder named on the command "
          "line.  Found = an answer within 20 px and 10 deg.  Upper precision counts every "
          "answer offered as upper (layer upper, not scrap) on a lower part, on no part, on a "
          "part cut by the border or bent to scrap.  Both judges see the same located parts.  "
@@ -356,11 +388,15 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true",
                     help="30 images per lighting level, 10 designs x 6 scenes")
-    ap.add_argument("--family", default="lighting,random,validation",
-                    help="comma-separated: lighting, random, validation")
+    ap.add_argument("--family", default="lighting,random,heldout,validation",
+                    help="comma-separated: lighting, random, heldout, validation")
     ap.add_argument("--n", type=int, default=None, help="lighting family: images per level (300)")
     ap.add_argument("--designs", type=int, default=None, help="random family: designs (40)")
     ap.add_argument("--scenes", type=int, default=None, help="random family: scenes per design (9)")
+    ap.add_argument("--heldout-designs", type=int, default=None,
+                    help="heldout family: designs (20)")
+    ap.add_argument("--heldout-scenes", type=int, default=None,
+                    help="heldout family: scenes per design (9)")
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--validation-dir", default=None, type=Path,
                     help="folder with truth.json, its training image and scenes")
@@ -369,7 +405,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-write", action="store_true", help="print only")
     args = ap.parse_args(argv)
     fams = [f.strip() for f in args.family.split(",") if f.strip()]
-    bad = set(fams) - {"lighting", "random", "validation"}
+    bad = set(fams) - {"lighting", "random", "heldout", "validation"}
     if bad:
         ap.error(f"unknown family {sorted(bad)}")
     if "validation" in fams and args.validation_dir is None:
@@ -378,6 +414,8 @@ def main(argv=None) -> int:
     n = args.n or (30 if args.quick else 300)
     nd = args.designs or (10 if args.quick else 40)
     ns = args.scenes or (6 if args.quick else 9)
+    hd = args.heldout_designs or (6 if args.quick else 20)
+    hs = args.heldout_scenes or (6 if args.quick else 9)
     cmd = ".venv/bin/python -m benchmarks.bench_drip" + " ".join(
         [""] + [a for a in (argv if argv is not None else sys.argv[1:]) if a != "--no-write"])
 
@@ -390,6 +428,8 @@ def main(argv=None) -> int:
             recs = family_lighting(n, args.seed, log)
         elif fam == "random":
             recs = family_random(nd, ns, args.seed, log)
+        elif fam == "heldout":
+            recs = family_heldout(hd, hs, args.seed, log)
         else:
             recs = family_validation(args.validation_dir, log)
         per, tot = summarize(recs)
