@@ -126,7 +126,8 @@ def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min
     dirs = dirs.astype(np.float32, copy=False)
     ox = (poses[:, 0] - offset[0] + (pivot[0] if pivot is not None else 0.0)).astype(np.float32)
     oy = (poses[:, 1] - offset[1] + (pivot[1] if pivot is not None else 0.0)).astype(np.float32)
-    uxf, uyf = ux.ravel(), uy.ravel()
+    uxf = np.asarray(ux, np.float32)
+    uyf = np.asarray(uy, np.float32)
     total = np.zeros(P, np.float64)
     greedy = greediness > 0 and min_score > 0
     if not greedy:
@@ -153,9 +154,14 @@ def score_poses(ux, uy, pts, dirs, poses, offset=(0.0, 0.0), greediness=0.0, min
     return np.maximum(out, 0.0)
 
 
-def _block_sums(uxf, uyf, w, h, base, dirs, c, s, sc, ox, oy):
+def _block_sums(ux, uy, w, h, base, dirs, c, s, sc, ox, oy):
     """Sum over template points of <image gradient direction, rotated template direction>
-    for every pose (elementwise numpy only: deterministic, whatever the arrays' alignment)."""
+    for every pose.
+
+    The points are gathered by ``cv2.remap`` (nearest pixel; outside the image 0, the
+    direction of the border pixels, see ``gradients``) and the rotation is applied
+    after the sums: <g, R d> = c (gx dx + gy dy) + s (gy dx - gx dy), so per pose
+    four dot products over the points (matrix-vector products) and two multiplies."""
     cs = (c * sc)[:, None]
     ss = (s * sc)[:, None]
     bx, by = base[:, 0], base[:, 1]
@@ -165,26 +171,28 @@ def _block_sums(uxf, uyf, w, h, base, dirs, c, s, sc, ox, oy):
     Y = ss * bx
     Y += cs * by
     Y += oy[:, None]
-    np.rint(X, out=X)
-    np.rint(Y, out=Y)
-    # outside the image: the border pixel, whose direction is zero (see gradients)
-    np.clip(X, 0, w - 1, out=X)
-    np.clip(Y, 0, h - 1, out=Y)
-    Y *= w
-    Y += X
-    idx = Y.astype(np.int32)
-    gx = np.take(uxf, idx)
-    gy = np.take(uyf, idx)
-    # <g, R d> = c (gx dx + gy dy) + s (gy dx - gx dy)
-    dx, dy = dirs[:, 0], dirs[:, 1]
-    t1 = gx * dx
-    t1 += gy * dy
-    t2 = gy * dx
-    t2 -= gx * dy
-    t1 *= c[:, None]
-    t2 *= s[:, None]
-    t1 += t2
-    return t1.sum(1, dtype=np.float64)
+    if X.shape[0] < 32000 and X.shape[1] < 32000:
+        gx = cv2.remap(ux, X, Y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                       borderValue=0)
+        gy = cv2.remap(uy, X, Y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                       borderValue=0)
+    else:   # beyond remap's map size
+        np.rint(X, out=X)
+        np.rint(Y, out=Y)
+        np.clip(X, 0, w - 1, out=X)
+        np.clip(Y, 0, h - 1, out=Y)
+        Y *= w
+        Y += X
+        idx = Y.astype(np.int32)
+        gx = np.take(ux.ravel(), idx)
+        gy = np.take(uy.ravel(), idx)
+    dx = np.ascontiguousarray(dirs[:, 0])
+    dy = np.ascontiguousarray(dirs[:, 1])
+    a = gx @ dx
+    a += gy @ dy
+    b = gy @ dx
+    b -= gx @ dy
+    return c.astype(np.float64) * a + s.astype(np.float64) * b
 
 
 def grid(center, dxy, dth):
