@@ -121,7 +121,11 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
     footprint is followed on with its blurred cross-section; where it goes on inside that
     footprint it lies beneath it.  Returns [(i, side, j)] and adds the hidden stretch to
     the tube (``hidden`` centre line) so that the footprints intersect."""
-    out = []
+    # tubes found beneath another part by an earlier judge call on these matches (the
+    # paper's judge after ours, rejudge): the same answer again
+    out = [(i, side, tb["under"]) for i, m in enumerate(matches)
+           for side, tb in enumerate(m.extra.get("tubes", ()))
+           if tb is not None and tb.get("under") is not None]
     # this design's tube length here, as a share of the taught one: the tubes that end in
     # the open (both sides)
     free_ratios = []
@@ -201,9 +205,27 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
     return out
 
 
+def _tubes_key(m: Match) -> tuple:
+    """What a match's tube-derived caches depend on: which tubes are traced and hidden."""
+    return tuple((id(t), len(t["centre"]), len(t.get("hidden", ()))) if t is not None else None
+                 for t in m.extra.get("tubes", ()))
+
+
 def footprint_polys(model: DripModel, m: Match, thin_px: float | None = None) -> list[np.ndarray]:
     """The part's outline pieces in image px: the body on both sides of the neck and the
-    traced tubes (when traced).  With ``thin_px``, only the tubes narrower than that."""
+    traced tubes (when traced).  With ``thin_px``, only the tubes narrower than that.
+    Cached in the match until its tubes change."""
+    key = _tubes_key(m)
+    cache = m.extra.setdefault("_fp_cache", {})
+    hit = cache.get(thin_px)
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    polys = _footprint_polys(model, m, thin_px)
+    cache[thin_px] = (key, polys)
+    return polys
+
+
+def _footprint_polys(model: DripModel, m: Match, thin_px: float | None) -> list[np.ndarray]:
     polys = [] if thin_px is not None else list(m.extra["body"])
     for t in m.extra.get("tubes", ()):
         if t is not None and len(t["centre"]) >= 2 and (thin_px is None or t["hw"] < thin_px):
@@ -316,7 +338,17 @@ def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray
 # -- ours: the intersection judge ----------------------------------------------------
 def _evidence_points(model: DripModel, m: Match):
     """(pts, dirs, taught strength, is chamber) of a part: template points at the fitted
-    poses and the traced tubes' walls."""
+    poses and the traced tubes' walls (cached in the match until its tubes change)."""
+    key = _tubes_key(m)
+    hit = m.extra.get("_ev_cache")
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    out = _evidence_points_(model, m)
+    m.extra["_ev_cache"] = (key, out)
+    return out
+
+
+def _evidence_points_(model: DripModel, m: Match):
     L0 = model.levels[0]
     p0, d0 = template_points(model, m)
     pts, dirs, ref = [p0[::2]], [d0[::2]], [L0["sharp"][::2].astype(np.float64)]
@@ -385,7 +417,9 @@ def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
 
 def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
                        min_points: int = 8, diffused: float = 0.5, sharp: float = 0.7,
-                       decisive: float = 1.7, min_cover_px: int = MIN_COVER_PX):
+                       decisive: float = 1.7, min_cover_px: int = MIN_COVER_PX,
+                       tube_vote: float = 0.8, cover_px: int | None = None,
+                       lean: float | None = None):
     """Layer per match by the intersection judge (see the module docstring).
 
     Parameters
@@ -470,20 +504,27 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         if mj is not None:
             v_j += 1.0 if mj < diffused else 0.0
             v_i += 1.0 if mj >= sharp else 0.0
-        v_j += 0.8 if ti >= 2 else 0.0          # i's tube lies on j
-        v_i += 0.8 if tj >= 2 else 0.0
+        v_j += tube_vote if ti >= 2 else 0.0          # i's tube lies on j
+        v_i += tube_vote if tj >= 2 else 0.0
         v_i += 0.5 if di else 0.0               # i's tube goes under j
         v_j += 0.5 if dj else 0.0
         verdict, conf = None, 0.0    # True: i lower, False: j lower, "both", "none"
         ratio_decides = mi is not None and mj is not None and max(mi, mj) >= 0.15 and \
             max(mi, mj) / max(min(mi, mj), 1e-3) >= decisive
-        if mi is not None and mj is not None and min(mi, mj) >= sharp and not (ti or tj or di or dj):
+        lean_ok = lean is not None and mi is not None and mj is not None and \
+            max(mi, mj) / max(min(mi, mj), 1e-3) >= lean
+        solid = cover_px is not None and npx >= cover_px
+        if mi is not None and mj is not None and min(mi, mj) >= sharp and not (ti or tj or di or dj) \
+                and not solid:
             verdict = "none"        # both sharp: a cover always blurs what lies beneath it
+        elif solid and mi is not None and mj is not None and min(mi, mj) >= sharp and \
+                not (ti or tj or di or dj):
+            verdict, conf = (mi < mj, 0.2) if lean_ok else ("both", 0.0)
         elif abs(v_i - v_j) >= 0.5:
             verdict = v_i > v_j
             conf = min(1.0, 0.2 + 0.3 * abs(v_i - v_j))
         elif v_i > 0 or v_j > 0:
-            verdict, conf = (mi < mj, 0.2) if ratio_decides else ("both", 0.0)
+            verdict, conf = (mi < mj, 0.2) if (ratio_decides or lean_ok) else ("both", 0.0)
         elif ratio_decides:
             verdict, conf = mi < mj, 0.3
         elif mi is None and mj is None and npx < 2 * min_cover_px:
