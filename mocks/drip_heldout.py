@@ -261,12 +261,23 @@ def _part_optics(d: HeldoutDesign, g: dict, box, rng):
     cv2.fillPoly(hi, [np.round((g["outline"] - (x0, y0)) * 4).astype(np.int32)], 255,
                  cv2.LINE_AA, 2)
     fp = hi.astype(np.float32) / 255.0
+    # lateral offset q = d / r: the distance to the nearest centre-line sample and that
+    # sample's radius (distance transform with labels of the centre-line pixels)
+    src = np.full(hw, 255, np.uint8)
+    cl = np.round(g["pts"] - (x0, y0)).astype(np.int64)
+    okc = (cl[:, 0] >= 0) & (cl[:, 0] < hw[1]) & (cl[:, 1] >= 0) & (cl[:, 1] < hw[0])
+    src[cl[okc, 1], cl[okc, 0]] = 0
+    dcen, lab = cv2.distanceTransformWithLabels(src, cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    # label k (1-based) is the k-th zero pixel in row-major order
+    zy, zx = np.nonzero(src == 0)
+    rmap = np.zeros(hw, np.float32)
+    rad_img = np.zeros(hw, np.float32)
+    rad_img[cl[okc, 1], cl[okc, 0]] = g["r"][okc]
+    rad_of_label = np.r_[1.0, rad_img[zy, zx]]
+    rmap = rad_of_label[lab].astype(np.float32)
+    q = np.clip(dcen / np.maximum(rmap, 1.0), 0.0, 0.999)
     dist = cv2.distanceTransform((hi > 127).astype(np.uint8), cv2.DIST_L2, 5)
-    rmax = int(math.ceil(d.large_r * 1.1 / 4))   # the local radius: max of dist near, at 1/4
-    small = cv2.resize(dist, (max(1, hw[1] // 4), max(1, hw[0] // 4)), interpolation=cv2.INTER_AREA)
-    small = cv2.dilate(small, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * rmax + 1,) * 2))
-    loc = np.maximum(cv2.resize(small, (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR), dist)
-    q = np.clip(1.0 - dist / np.maximum(loc, 1.0), 0.0, 0.999)
     path = 1.0 / np.sqrt(1.0 - q * q)
     T = np.exp(-d.wall_mu * np.minimum(path, 6.0)) * (1.0 - d.fresnel_max * q ** d.fresnel_k)
     T = T.astype(np.float32)
