@@ -247,7 +247,9 @@ def family_random(n_designs: int, n_scenes: int, seed: int, log=print):
 
 
 def family_heldout(n_designs: int, n_scenes: int, seed: int, log=print):
-    rng = np.random.default_rng(seed + 2)
+    # a stream of its own: the designs looked at while the judge was changed (issue 15's
+    # second round) were drawn from seed 2026; these are others
+    rng = np.random.default_rng(seed + 7919)
     recs = []
     for k in range(n_designs):
         design = random_heldout_design(rng)

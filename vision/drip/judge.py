@@ -418,8 +418,9 @@ def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
 def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
                        min_points: int = 8, diffused: float = 0.5, sharp: float = 0.7,
                        decisive: float = 1.7, min_cover_px: int = MIN_COVER_PX,
-                       tube_vote: float = 0.8, cover_px: int | None = None,
-                       lean: float | None = None):
+                       tube_vote: float = 0.8, cover_px: int | None = 600,
+                       lean: float | None = 1.15, relaxed_points: int | None = 4,
+                       relaxed_decisive: float = 2.5, both_blurred: bool = True):
     """Layer per match by the intersection judge (see the module docstring).
 
     Parameters
@@ -428,6 +429,19 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         an intersection are seen through the other part, above which they are on top.
     decisive : one median ratio at least this x the other's decides the pair.
     min_cover_px : footprints sharing fewer pixels merely touch (both stay pickable).
+    tube_vote : weight of a tube traced sharply across the other part.
+    cover_px : footprints sharing at least this many pixels overlap for certain (two
+        solid parts cannot interpenetrate: one lies on the other), so "both sharp" there
+        does not mean "nobody covers anybody": the sharper by ``lean`` x is upper, else
+        both are lower.  None: the first release's rule (both sharp -> both upper).
+    lean : ratio of the two medians that says which of two sharp-looking parts is upper
+        in a certain overlap (a thin, clear upper wall blurs little).
+    relaxed_points : on a small contact where neither part has ``min_points`` measurable
+        points, this many decide, only when one side is sharp (>= ``sharp``) and the
+        other blurred (< ``diffused``) by ``relaxed_decisive`` x (one side alone: below
+        half ``diffused`` or above 1.2 ``sharp``).  None: off.
+    both_blurred : when each part's edges are blurred inside the other's footprint, a
+        third part lies over both: both lower (whatever the tubes say).
 
     Returns
     -------
@@ -459,19 +473,19 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         ev[k] = _evidence_points(model, matches[k])
         gain[k] = max(_gain(model, matches[k], image, *ev[k], [fps[q] for q in nbrs[k]]), 1e-3)
 
-    def ratios(i, j):
+    def ratios(i, j, need=min_points, where="inner"):
         """i's template points and wide tube walls inside j's footprint: their edge
-        strength relative to the teach (None when too few are measurable)."""
+        strength relative to the teach (None when fewer than ``need`` are measurable)."""
         pts, dirs, ref, _ = ev[i]
-        sel = fps[j].contains(pts) & (ref > 0) & ~fps[j].contains(pts, "edges")
+        sel = fps[j].contains(pts, where) & (ref > 0) & ~fps[j].contains(pts, "edges")
         if thin[j] is not None:
             sel &= ~thin[j].contains(pts, "outer")
-        if sel.sum() < min_points:
+        if sel.sum() < need:
             return None
         e = SH.edge_strength(image, model.weights_rgb, pts[sel], dirs[sel])
         r = e / (ref[sel] * gain[i])
         r = r[np.isfinite(r)]
-        return r if len(r) >= min_points else None
+        return r if len(r) >= need else None
 
     def tube_steps(i, j) -> tuple[int, int]:
         """(sharp, weak) steps of i's traced tubes well inside j's footprint.  A step whose
@@ -494,6 +508,20 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         mj = float(np.median(rj)) if rj is not None else None
         (ti, wi), (tj, wj) = tube_steps(i, j), tube_steps(j, i)
         di, dj = (i, j) in dive_set, (j, i) in dive_set
+        if relaxed_points is not None and mi is None and mj is None and not (ti or tj or di or dj):
+            # a small contact (a tube tip on a wall, a crescent of two chambers): the few
+            # points there decide only when one side is sharp and the other clearly blurred
+            ri2, rj2 = ratios(i, j, relaxed_points, "full"), ratios(j, i, relaxed_points, "full")
+            a = float(np.median(ri2)) if ri2 is not None else None
+            b = float(np.median(rj2)) if rj2 is not None else None
+            if a is not None and b is not None:
+                hi_, lo_ = max(a, b), min(a, b)
+                if hi_ >= sharp and lo_ < diffused and hi_ >= relaxed_decisive * max(lo_, 1e-3):
+                    mi, mj = a, b
+            elif a is not None or b is not None:    # one side only: stricter
+                v = a if a is not None else b
+                if v < 0.5 * diffused or v >= 1.2 * sharp:
+                    mi, mj = a, b
         # votes for "i beneath j" / "j beneath i", weighted by how reliable the evidence is:
         # the parts' own edges 1, a sharply traced tube on the other part 0.8, a tube that
         # fades out under it (dive, bridged steps) 0.5
@@ -514,7 +542,9 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         lean_ok = lean is not None and mi is not None and mj is not None and \
             max(mi, mj) / max(min(mi, mj), 1e-3) >= lean
         solid = cover_px is not None and npx >= cover_px
-        if mi is not None and mj is not None and min(mi, mj) >= sharp and not (ti or tj or di or dj) \
+        if both_blurred and mi is not None and mj is not None and max(mi, mj) < diffused:
+            verdict = "both"        # each seen through the other: a third part lies over both
+        elif mi is not None and mj is not None and min(mi, mj) >= sharp and not (ti or tj or di or dj) \
                 and not solid:
             verdict = "none"        # both sharp: a cover always blurs what lies beneath it
         elif solid and mi is not None and mj is not None and min(mi, mj) >= sharp and \
