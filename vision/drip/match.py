@@ -161,7 +161,8 @@ def _block_sums(ux, uy, w, h, base, dirs, c, s, sc, ox, oy):
     The points are gathered by ``cv2.remap`` (nearest pixel; outside the image 0, the
     direction of the border pixels, see ``gradients``) and the rotation is applied
     after the sums: <g, R d> = c (gx dx + gy dy) + s (gy dx - gx dy), so per pose
-    four dot products over the points (matrix-vector products) and two multiplies."""
+    four dot products over the points (matrix-vector products, float64) and two
+    multiplies."""
     cs = (c * sc)[:, None]
     ss = (s * sc)[:, None]
     bx, by = base[:, 0], base[:, 1]
@@ -186,8 +187,12 @@ def _block_sums(ux, uy, w, h, base, dirs, c, s, sc, ox, oy):
         idx = Y.astype(np.int32)
         gx = np.take(ux.ravel(), idx)
         gy = np.take(uy.ravel(), idx)
-    dx = np.ascontiguousarray(dirs[:, 0])
-    dy = np.ascontiguousarray(dirs[:, 1])
+    # in float64: float32 products summed by BLAS differ in the last bits with the arrays'
+    # memory alignment (a loaded model's points would move a result by ~1e-5 deg)
+    gx = gx.astype(np.float64)
+    gy = gy.astype(np.float64)
+    dx = dirs[:, 0].astype(np.float64)
+    dy = dirs[:, 1].astype(np.float64)
     a = gx @ dx
     a += gy @ dy
     b = gy @ dx
