@@ -18,7 +18,10 @@ Two judges, both per intersecting pair:
     part they keep ~0.1-0.35 of it; on top of it ~0.6-1 (dimmed by what lies
     beneath).  The sharper part is upper; when only one part has points in the
     intersection, its ratio decides; contradictory or weak evidence makes both
-    "lower" with overlap_score 0.5 (never offer an uncertain part).
+    "lower" with overlap_score 0.5 (never offer an uncertain part).  Footprints
+    sharing >= 600 px overlap for certain (solid parts do not interpenetrate), so
+    two sharp-looking parts there are never both upper; two parts each blurred
+    inside the other's footprint lie under a third (both lower).
 ``"paper"``  the seed's model.  The overlap ROI of Eq. 9 around the Step 4
     rectangle (H1 80 %, W1 95 %, H2 20 %, W2 5 %), Sobel edges in it,
     Sharpness (Eq. 10), Entropy (Eq. 11), OverlapScore (Eq. 12), rule Eq. 13
