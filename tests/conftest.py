@@ -101,3 +101,14 @@ def start_ur_emulator():
     yield start
     for emu in reversed(started):
         emu.stop()
+
+
+def pytest_collection_modifyitems(config, items):
+    """Tests marked ``bench`` time things: they run only under a benchmark that sets
+    CELLCTL_BENCH=1 (tests check correctness; timings live in benchmarks/)."""
+    if os.environ.get("CELLCTL_BENCH") == "1":
+        return
+    skip = pytest.mark.skip(reason="a timing measurement: run by benchmarks/ (CELLCTL_BENCH=1)")
+    for item in items:
+        if "bench" in item.keywords:
+            item.add_marker(skip)

@@ -8,6 +8,7 @@ or, by default, to the test's temporary folder.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import statistics
@@ -347,6 +348,7 @@ def test_the_engineers_verify_runs_only_in_maintenance_and_reports_each_cameras_
     cell.wait_records(len(cell.records) + 1, 90, "a cycle after the maintenance")
 
 
+@pytest.mark.bench
 def test_stalled_websocket_clients_do_not_delay_the_cycle(cell, page):
     """The cell's own cycle time (CYCLE_REQ seen to DONE written) of drip cycles, without
     and with 5 stalled WebSocket clients: they connect between two cycles and stay for one
@@ -387,6 +389,11 @@ def test_stalled_websocket_clients_do_not_delay_the_cycle(cell, page):
     print(f"\nfast quartile with/without {q25:.3f}; median of paired ratios "
           f"{statistics.median(paired):.3f} {[round(x, 3) for x in paired]}; "
           f"load {os.getloadavg()}")
+    out = os.environ.get("CELLCTL_BENCH_OUT")
+    if out:     # benchmarks/bench_hmi.py writes docs/BENCHMARKS.md from these
+        Path(out).write_text(json.dumps({
+            "q25_ratio": q25, "paired_ratios": paired, "without_s": a, "with_s": b,
+            "load": os.getloadavg(), "detail": detail}))
     assert abs(q25 - 1.0) <= 0.05, (q25, paired, os.getloadavg(), detail)
 
 
