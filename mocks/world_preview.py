@@ -8,7 +8,7 @@ with.  So a preview (the world server's ``preview`` command) is drawn only when 
 the camera sees changed (the scene key: the module and the visible plate's pose for
 a DP camera; the batch, the light and a held part for the drip camera), at most every
 ``min_render_s``, in a background thread (until it is done the previous drawing is
-shown: the live image lags the scene by one drawing, 0.1-1 s on the shared 2-core
+shown: the live image lags the scene by one drawing, up to 1-2 s on the shared 2-core
 machine), downscaled once, and given fresh sensor noise each time it is asked for: a
 live image, as a camera's of a scene that does not move differs only by its noise.  A preview never takes an armed fault, never counts as a grab and never draws
 from the world's random stream (so a seeded run sees the same parts with or without
@@ -24,7 +24,11 @@ import cv2
 import numpy as np
 
 PREVIEW_WIDTH = 640
-MIN_RENDER_S = 0.4
+#: at most one new drawing a second per camera: while the robot moves the scene changes
+#: all the time, and three cameras drawn every 0.4 s took about a core of the 2-core
+#: line PC from the cycle's own vision and the emulators (a first run at load 18 saw a
+#: PLC-heartbeat fault); the screen still changes at its rate (fresh noise per frame)
+MIN_RENDER_S = 1.0
 NOISE_LEVELS = 2          # +-2 grey levels of uniform noise on the small image
 
 
