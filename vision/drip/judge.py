@@ -18,7 +18,10 @@ Two judges, both per intersecting pair:
     part they keep ~0.1-0.35 of it; on top of it ~0.6-1 (dimmed by what lies
     beneath).  The sharper part is upper; when only one part has points in the
     intersection, its ratio decides; contradictory or weak evidence makes both
-    "lower" with overlap_score 0.5 (never offer an uncertain part).
+    "lower" with overlap_score 0.5 (never offer an uncertain part).  Footprints
+    sharing >= 600 px overlap for certain (solid parts do not interpenetrate), so
+    two sharp-looking parts there are never both upper; two parts each blurred
+    inside the other's footprint lie under a third (both lower).
 ``"paper"``  the seed's model.  The overlap ROI of Eq. 9 around the Step 4
     rectangle (H1 80 %, W1 95 %, H2 20 %, W2 5 %), Sobel edges in it,
     Sharpness (Eq. 10), Entropy (Eq. 11), OverlapScore (Eq. 12), rule Eq. 13
@@ -121,7 +124,11 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
     footprint is followed on with its blurred cross-section; where it goes on inside that
     footprint it lies beneath it.  Returns [(i, side, j)] and adds the hidden stretch to
     the tube (``hidden`` centre line) so that the footprints intersect."""
-    out = []
+    # tubes found beneath another part by an earlier judge call on these matches (the
+    # paper's judge after ours, rejudge): the same answer again
+    out = [(i, side, tb["under"]) for i, m in enumerate(matches)
+           for side, tb in enumerate(m.extra.get("tubes", ()))
+           if tb is not None and tb.get("under") is not None]
     # this design's tube length here, as a share of the taught one: the tubes that end in
     # the open (both sides)
     free_ratios = []
@@ -201,9 +208,27 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
     return out
 
 
+def _tubes_key(m: Match) -> tuple:
+    """What a match's tube-derived caches depend on: which tubes are traced and hidden."""
+    return tuple((id(t), len(t["centre"]), len(t.get("hidden", ()))) if t is not None else None
+                 for t in m.extra.get("tubes", ()))
+
+
 def footprint_polys(model: DripModel, m: Match, thin_px: float | None = None) -> list[np.ndarray]:
     """The part's outline pieces in image px: the body on both sides of the neck and the
-    traced tubes (when traced).  With ``thin_px``, only the tubes narrower than that."""
+    traced tubes (when traced).  With ``thin_px``, only the tubes narrower than that.
+    Cached in the match until its tubes change."""
+    key = _tubes_key(m)
+    cache = m.extra.setdefault("_fp_cache", {})
+    hit = cache.get(thin_px)
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    polys = _footprint_polys(model, m, thin_px)
+    cache[thin_px] = (key, polys)
+    return polys
+
+
+def _footprint_polys(model: DripModel, m: Match, thin_px: float | None) -> list[np.ndarray]:
     polys = [] if thin_px is not None else list(m.extra["body"])
     for t in m.extra.get("tubes", ()):
         if t is not None and len(t["centre"]) >= 2 and (thin_px is None or t["hw"] < thin_px):
@@ -316,7 +341,17 @@ def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray
 # -- ours: the intersection judge ----------------------------------------------------
 def _evidence_points(model: DripModel, m: Match):
     """(pts, dirs, taught strength, is chamber) of a part: template points at the fitted
-    poses and the traced tubes' walls."""
+    poses and the traced tubes' walls (cached in the match until its tubes change)."""
+    key = _tubes_key(m)
+    hit = m.extra.get("_ev_cache")
+    if hit is not None and hit[0] == key:
+        return hit[1]
+    out = _evidence_points_(model, m)
+    m.extra["_ev_cache"] = (key, out)
+    return out
+
+
+def _evidence_points_(model: DripModel, m: Match):
     L0 = model.levels[0]
     p0, d0 = template_points(model, m)
     pts, dirs, ref = [p0[::2]], [d0[::2]], [L0["sharp"][::2].astype(np.float64)]
@@ -385,7 +420,10 @@ def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
 
 def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
                        min_points: int = 8, diffused: float = 0.5, sharp: float = 0.7,
-                       decisive: float = 1.7, min_cover_px: int = MIN_COVER_PX):
+                       decisive: float = 1.7, min_cover_px: int = MIN_COVER_PX,
+                       tube_vote: float = 0.8, cover_px: int | None = 600,
+                       lean: float | None = 1.15, relaxed_points: int | None = 4,
+                       relaxed_decisive: float = 2.5, both_blurred: bool = True):
     """Layer per match by the intersection judge (see the module docstring).
 
     Parameters
@@ -394,6 +432,19 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         an intersection are seen through the other part, above which they are on top.
     decisive : one median ratio at least this x the other's decides the pair.
     min_cover_px : footprints sharing fewer pixels merely touch (both stay pickable).
+    tube_vote : weight of a tube traced sharply across the other part.
+    cover_px : footprints sharing at least this many pixels overlap for certain (two
+        solid parts cannot interpenetrate: one lies on the other), so "both sharp" there
+        does not mean "nobody covers anybody": the sharper by ``lean`` x is upper, else
+        both are lower.  None: the first release's rule (both sharp -> both upper).
+    lean : ratio of the two medians that says which of two sharp-looking parts is upper
+        in a certain overlap (a thin, clear upper wall blurs little).
+    relaxed_points : on a small contact where neither part has ``min_points`` measurable
+        points, this many decide, only when one side is sharp (>= ``sharp``) and the
+        other blurred (< ``diffused``) by ``relaxed_decisive`` x (one side alone: below
+        half ``diffused`` or above 1.2 ``sharp``).  None: off.
+    both_blurred : when each part's edges are blurred inside the other's footprint, a
+        third part lies over both: both lower (whatever the tubes say).
 
     Returns
     -------
@@ -425,19 +476,19 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         ev[k] = _evidence_points(model, matches[k])
         gain[k] = max(_gain(model, matches[k], image, *ev[k], [fps[q] for q in nbrs[k]]), 1e-3)
 
-    def ratios(i, j):
+    def ratios(i, j, need=min_points, where="inner"):
         """i's template points and wide tube walls inside j's footprint: their edge
-        strength relative to the teach (None when too few are measurable)."""
+        strength relative to the teach (None when fewer than ``need`` are measurable)."""
         pts, dirs, ref, _ = ev[i]
-        sel = fps[j].contains(pts) & (ref > 0) & ~fps[j].contains(pts, "edges")
+        sel = fps[j].contains(pts, where) & (ref > 0) & ~fps[j].contains(pts, "edges")
         if thin[j] is not None:
             sel &= ~thin[j].contains(pts, "outer")
-        if sel.sum() < min_points:
+        if sel.sum() < need:
             return None
         e = SH.edge_strength(image, model.weights_rgb, pts[sel], dirs[sel])
         r = e / (ref[sel] * gain[i])
         r = r[np.isfinite(r)]
-        return r if len(r) >= min_points else None
+        return r if len(r) >= need else None
 
     def tube_steps(i, j) -> tuple[int, int]:
         """(sharp, weak) steps of i's traced tubes well inside j's footprint.  A step whose
@@ -460,6 +511,20 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         mj = float(np.median(rj)) if rj is not None else None
         (ti, wi), (tj, wj) = tube_steps(i, j), tube_steps(j, i)
         di, dj = (i, j) in dive_set, (j, i) in dive_set
+        if relaxed_points is not None and mi is None and mj is None and not (ti or tj or di or dj):
+            # a small contact (a tube tip on a wall, a crescent of two chambers): the few
+            # points there decide only when one side is sharp and the other clearly blurred
+            ri2, rj2 = ratios(i, j, relaxed_points, "full"), ratios(j, i, relaxed_points, "full")
+            a = float(np.median(ri2)) if ri2 is not None else None
+            b = float(np.median(rj2)) if rj2 is not None else None
+            if a is not None and b is not None:
+                hi_, lo_ = max(a, b), min(a, b)
+                if hi_ >= sharp and lo_ < diffused and hi_ >= relaxed_decisive * max(lo_, 1e-3):
+                    mi, mj = a, b
+            elif a is not None or b is not None:    # one side only: stricter
+                v = a if a is not None else b
+                if v < 0.5 * diffused or v >= 1.2 * sharp:
+                    mi, mj = a, b
         # votes for "i beneath j" / "j beneath i", weighted by how reliable the evidence is:
         # the parts' own edges 1, a sharply traced tube on the other part 0.8, a tube that
         # fades out under it (dive, bridged steps) 0.5
@@ -470,20 +535,29 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         if mj is not None:
             v_j += 1.0 if mj < diffused else 0.0
             v_i += 1.0 if mj >= sharp else 0.0
-        v_j += 0.8 if ti >= 2 else 0.0          # i's tube lies on j
-        v_i += 0.8 if tj >= 2 else 0.0
+        v_j += tube_vote if ti >= 2 else 0.0          # i's tube lies on j
+        v_i += tube_vote if tj >= 2 else 0.0
         v_i += 0.5 if di else 0.0               # i's tube goes under j
         v_j += 0.5 if dj else 0.0
         verdict, conf = None, 0.0    # True: i lower, False: j lower, "both", "none"
         ratio_decides = mi is not None and mj is not None and max(mi, mj) >= 0.15 and \
             max(mi, mj) / max(min(mi, mj), 1e-3) >= decisive
-        if mi is not None and mj is not None and min(mi, mj) >= sharp and not (ti or tj or di or dj):
+        lean_ok = lean is not None and mi is not None and mj is not None and \
+            max(mi, mj) / max(min(mi, mj), 1e-3) >= lean
+        solid = cover_px is not None and npx >= cover_px
+        if both_blurred and mi is not None and mj is not None and max(mi, mj) < diffused:
+            verdict = "both"        # each seen through the other: a third part lies over both
+        elif mi is not None and mj is not None and min(mi, mj) >= sharp and not (ti or tj or di or dj) \
+                and not solid:
             verdict = "none"        # both sharp: a cover always blurs what lies beneath it
+        elif solid and mi is not None and mj is not None and min(mi, mj) >= sharp and \
+                not (ti or tj or di or dj):
+            verdict, conf = (mi < mj, 0.2) if lean_ok else ("both", 0.0)
         elif abs(v_i - v_j) >= 0.5:
             verdict = v_i > v_j
             conf = min(1.0, 0.2 + 0.3 * abs(v_i - v_j))
         elif v_i > 0 or v_j > 0:
-            verdict, conf = (mi < mj, 0.2) if ratio_decides else ("both", 0.0)
+            verdict, conf = (mi < mj, 0.2) if (ratio_decides or lean_ok) else ("both", 0.0)
         elif ratio_decides:
             verdict, conf = mi < mj, 0.3
         elif mi is None and mj is None and npx < 2 * min_cover_px:
