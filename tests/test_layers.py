@@ -45,7 +45,9 @@ CONTROLLER_IMPORTS = (
     "controller.devices.light_serial, controller.devices.camera_file, "
     "controller.devices.camera_opencv, controller.cell.status, controller.cell.liveview, "
     "controller.cell.commands, controller.cell.verify, controller.hmi.server, "
-    "controller.hmi.app, controller.cli.hmi_cmd; "
+    "controller.hmi.app, controller.cli.hmi_cmd, controller.opcua.server, "
+    "controller.opcua.space, controller.opcua.nodes, controller.opcua.publisher, "
+    "controller.cli.opcua_cmd; "
     "from controller.cli import build_parser; build_parser()")
 
 

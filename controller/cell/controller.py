@@ -92,6 +92,7 @@ class CellController:
         self.worker: Worker | None = None
         self._armed = False              # CYCLE_REQ seen low since the last request
         self._reset_edge = False         # FAULT_RESET rising edge pending
+        self._auto_seen: bool | None = None   # the unit mode last told to the observers
         self._done = self._result_ok = False
         self._exec_s = 0.0
         self._t_state = time.monotonic()
@@ -240,6 +241,10 @@ class CellController:
         now = time.monotonic()
         dt, self._last_tick = now - self._last_tick, now
         ok = self.inp.poll(self.plc)
+        auto = bool(self.inp.link_ok and self.inp.level(C.AUTO))
+        if auto != self._auto_seen:
+            self._auto_seen = auto
+            notify(self.observers, "mode_changed", "AUTO" if auto else "MAINTENANCE")
         if now >= self._next_hb:
             self.out.report.heartbeat = (self.out.report.heartbeat + 1) & 0xFFFF
             self._next_hb = now + HEARTBEAT_PERIOD_S
