@@ -1,10 +1,7 @@
 """Who may act on the operator screen: users, password hashes, sessions, login limits.
 
-Passwords are stored only as salted scrypt hashes (:func:`hashlib.scrypt`, RFC 7914:
-memory-hard, so a stolen config does not give the passwords away cheaply) in the
-config's ``[hmi.users.NAME]`` tables, written by ``cellctl hmi add-user``::
-
-    scrypt$16384$8$1$<salt, base64>$<hash, base64>
+Passwords are stored only as salted scrypt hashes (:mod:`controller.passwords`) in the
+config's ``[hmi.users.NAME]`` tables, written by ``cellctl hmi add-user``.
 
 A login gives a session: a random token in an HttpOnly, SameSite=Strict cookie and a
 random CSRF token the page sends back in the ``X-CSRF-Token`` header of every POST.
@@ -16,9 +13,6 @@ Failed logins are limited per user name and per client address
 
 from __future__ import annotations
 
-import base64
-import hashlib
-import hmac
 import secrets
 import threading
 import time
@@ -26,47 +20,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from cellctl.errors import ConfigError
-
-SCRYPT_N, SCRYPT_R, SCRYPT_P = 2 ** 14, 8, 1
-SALT_BYTES, KEY_BYTES = 16, 32
-MIN_PASSWORD = 8
-
-
-def hash_password(password: str, *, n: int = SCRYPT_N, r: int = SCRYPT_R,
-                  p: int = SCRYPT_P) -> str:
-    """The stored form of ``password``: ``scrypt$N$r$p$salt$hash`` (fresh random salt)."""
-    if len(password) < MIN_PASSWORD:
-        raise ConfigError(f"a password needs at least {MIN_PASSWORD} characters")
-    salt = secrets.token_bytes(SALT_BYTES)
-    key = hashlib.scrypt(password.encode("utf-8"), salt=salt, n=n, r=r, p=p, dklen=KEY_BYTES)
-    b64 = lambda b: base64.b64encode(b).decode("ascii")  # noqa: E731
-    return f"scrypt${n}${r}${p}${b64(salt)}${b64(key)}"
-
-
-def parse_hash(stored: str) -> tuple[int, int, int, bytes, bytes]:
-    """``(n, r, p, salt, key)`` of a stored hash; ConfigError when it is not one."""
-    parts = stored.split("$") if isinstance(stored, str) else []
-    try:
-        if len(parts) != 6 or parts[0] != "scrypt":
-            raise ValueError
-        n, r, p = int(parts[1]), int(parts[2]), int(parts[3])
-        salt, key = base64.b64decode(parts[4], validate=True), \
-            base64.b64decode(parts[5], validate=True)
-        if n < 2 or n & (n - 1) or not 1 <= r <= 64 or not 1 <= p <= 16 or not salt or \
-                len(key) < 16:
-            raise ValueError
-    except ValueError:
-        raise ConfigError("not a password hash of `cellctl hmi add-user` "
-                          "(scrypt$N$r$p$salt$hash)") from None
-    return n, r, p, salt, key
-
-
-def verify_password(password: str, stored: str) -> bool:
-    """True when ``password`` matches ``stored`` (compared in constant time)."""
-    n, r, p, salt, key = parse_hash(stored)
-    got = hashlib.scrypt(password.encode("utf-8"), salt=salt, n=n, r=r, p=p,
-                         dklen=len(key), maxmem=256 * 1024 * 1024)
-    return hmac.compare_digest(got, key)
+from controller.passwords import hash_password, parse_hash, verify_password  # noqa: F401
 
 
 @dataclass

@@ -19,13 +19,9 @@
 
 from __future__ import annotations
 
-import base64
 import contextvars
-import hashlib
-import hmac
 import ipaddress
 import logging
-import secrets
 import socket
 import threading
 import time
@@ -33,60 +29,23 @@ from collections import deque
 from pathlib import Path
 
 from cellctl.errors import ConfigError
+from controller.passwords import hash_password, parse_hash, verify_password  # noqa: F401
 
 log = logging.getLogger(__name__)
 
-SCRYPT_N, SCRYPT_R, SCRYPT_P, KEY_BYTES, SALT_BYTES = 2 ** 14, 8, 1, 32, 16
-MIN_PASSWORD = 8
 LOCK_FAILURES, LOCK_WINDOW_S = 5, 60.0
 
 #: the authenticated user of the method call being served ("" anonymous)
 CALLER: contextvars.ContextVar[str] = contextvars.ContextVar("opcua_caller", default="")
 
 
-# -- passwords -----------------------------------------------------------------------------
-def hash_password(password: str) -> str:
-    """The stored form of ``password`` (a fresh random salt each time)."""
-    if len(password) < MIN_PASSWORD:
-        raise ConfigError(f"a password needs at least {MIN_PASSWORD} characters")
-    salt = secrets.token_bytes(SALT_BYTES)
-    key = hashlib.scrypt(password.encode("utf-8"), salt=salt, n=SCRYPT_N, r=SCRYPT_R,
-                         p=SCRYPT_P, dklen=KEY_BYTES)
-    b64 = base64.b64encode
-    return f"scrypt${SCRYPT_N}${SCRYPT_R}${SCRYPT_P}${b64(salt).decode()}${b64(key).decode()}"
-
-
-def parse_hash(stored: str) -> tuple[int, int, int, bytes, bytes]:
-    parts = stored.split("$") if isinstance(stored, str) else []
-    try:
-        if len(parts) != 6 or parts[0] != "scrypt":
-            raise ValueError
-        n, r, p = int(parts[1]), int(parts[2]), int(parts[3])
-        salt = base64.b64decode(parts[4], validate=True)
-        key = base64.b64decode(parts[5], validate=True)
-        if n < 2 or n & (n - 1) or not 1 <= r <= 64 or not 1 <= p <= 16 or not salt \
-                or len(key) < 16:
-            raise ValueError
-    except ValueError:
-        raise ConfigError("not a password hash of `cellctl opcua hash-password` "
-                          "(scrypt$N$r$p$salt$hash)") from None
-    return n, r, p, salt, key
-
-
 def check_hash(stored: str) -> str | None:
     """The config schema's check of ``opcua.users.NAME.password_hash``."""
     try:
-        parse_hash(stored)
+        parse_hash(stored, "cellctl opcua hash-password")
     except ConfigError as exc:
         return exc.message
     return None
-
-
-def verify_password(password: str, stored: str) -> bool:
-    n, r, p, salt, key = parse_hash(stored)
-    got = hashlib.scrypt(password.encode("utf-8"), salt=salt, n=n, r=r, p=p, dklen=len(key),
-                         maxmem=256 * 1024 * 1024)
-    return hmac.compare_digest(got, key)
 
 
 # -- asyncua's user manager and permission ruleset ------------------------------------------------
