@@ -43,8 +43,9 @@ def unit_gradients(img_l: np.ndarray, thr: float) -> tuple[np.ndarray, np.ndarra
     gx, gy = gradients(img_l.astype(np.float32), 1.0)
     mag = cv2.magnitude(gx, gy)
     lm = cv2.dilate(mag, np.ones((3, 3), np.uint8))
-    inv = np.zeros_like(mag)
-    np.divide(1.0, lm, out=inv, where=mag >= thr)
+    with np.errstate(divide="ignore"):
+        inv = 1.0 / lm
+    inv[mag < thr] = 0.0
     return gx * inv, gy * inv
 
 
@@ -73,15 +74,13 @@ def segment_scores(ux, uy, p0, e, n, t0: float, t1: float) -> np.ndarray:
         return np.zeros(0)
     t = t[: int(nseg * SEG_PX / step)]
     h, w = ux.shape
-    best = None
-    for off in (-1.0, 0.0, 1.0):
-        P = p0[None, :] + t[:, None] * e[None, :] + off * f * n[None, :]
-        xi = np.clip(np.rint((P[:, 0] + 0.5) / f - 0.5).astype(int), 0, w - 1)
-        yi = np.clip(np.rint((P[:, 1] + 0.5) / f - 0.5).astype(int), 0, h - 1)
-        c = ux[yi, xi] * n[0] + uy[yi, xi] * n[1]
-        sc = np.abs(c.reshape(nseg, -1).mean(1))
-        best = sc if best is None else np.maximum(best, sc)
-    return best
+    # the three lines (shifts -1, 0, +1 level pixel along n) at once: (3, T, 2)
+    off = np.array([-1.0, 0.0, 1.0]) * f
+    P = (p0[None, :] + t[:, None] * e[None, :])[None, :, :] + off[:, None, None] * n[None, None, :]
+    xi = np.clip(np.rint((P[..., 0] + 0.5) / f - 0.5).astype(int), 0, w - 1)
+    yi = np.clip(np.rint((P[..., 1] + 0.5) / f - 0.5).astype(int), 0, h - 1)
+    c = ux[yi, xi] * n[0] + uy[yi, xi] * n[1]
+    return np.abs(c.reshape(3, nseg, -1).mean(2)).max(0)
 
 
 def _arm_geometry(model, x, y, angle_deg):

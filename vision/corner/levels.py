@@ -49,9 +49,9 @@ def _unit(gx, gy, thr):
     """
     mag = cv2.magnitude(gx, gy)
     lm = cv2.dilate(mag, _RIDGE)
-    ok = mag >= thr
-    inv = np.zeros_like(mag)
-    np.divide(1.0, lm, out=inv, where=ok)
+    with np.errstate(divide="ignore"):
+        inv = 1.0 / lm                      # a plain division and a mask: faster than where=
+    inv[mag < thr] = 0.0
     return gx * inv, gy * inv
 
 
@@ -139,8 +139,8 @@ def _coarse(model, img_l, lev, angles_deg, polarity, n_cand, thr):
             np.abs(acc, out=acc)
         acc *= np.float32(1.0 / len(key))
         better = acc > best
-        best[better] = acc[better]
-        best_k[better] = k
+        np.maximum(best, acc, out=best)        # = acc where better (no NaN here)
+        np.copyto(best_k, k, where=better)
         # each angle's own maxima too: a film corner a few pixels from the plate's, turned a
         # few degrees from it, would otherwise hide the plate's maximum under its own
         pk = (acc >= cv2.dilate(acc, np.ones((3, 3), np.uint8))) & (acc >= thr)
@@ -204,13 +204,16 @@ class _Roi:
             d = dirs @ R.T
             px = np.rint(q[:, 0][None, :] + (xs - self.x0)[:, None]).astype(np.int32)
             py = np.rint(q[:, 1][None, :] + (ys - self.y0)[:, None]).astype(np.int32)
-            inside = (px >= 0) & (px < self.w) & (py >= 0) & (py < self.h)
+            # 0 <= p < size as one unsigned comparison (a negative int32 is a large uint32)
+            inside = (px.view(np.uint32) < self.w) & (py.view(np.uint32) < self.h)
             flat = py * self.w + px  # one flat gather per map is cheaper than 2-D fancy indexing
-            if not inside.all():
-                flat[~inside] = 0    # read anything; the cosine is zeroed below
+            outside = None if inside.all() else ~inside
+            if outside is not None:
+                flat[outside] = 0    # read anything; the cosine is zeroed below
             if greedy is None:
                 c = np.take(self.ux_flat, flat) * d[:, 0] + np.take(self.uy_flat, flat) * d[:, 1]
-                c[~inside] = 0.0
+                if outside is not None:
+                    c[outside] = 0.0
                 out[k] = _combine(c, polarity, 1, seg)
             else:
                 out[k] = self._greedy(flat, inside, d, polarity, seg, *greedy)
@@ -268,8 +271,9 @@ def _refine_level(model, img_l, lev, x, y, a_deg, step_deg, polarity, sigma, gre
                                                                * float(np.abs(pts).max()))),
                sigma, model.min_contrast)
     off = np.arange(-win, win + 1)
-    gx_, gy_ = np.meshgrid(off + round(x), off + round(y))
-    xs, ys = gx_.ravel().astype(np.float32), gy_.ravel().astype(np.float32)
+    # the (2 win + 1)**2 grid, row by row (as np.meshgrid(...).ravel() would give it)
+    xs = np.tile(off + round(x), len(off)).astype(np.float32)
+    ys = np.repeat(off + round(y), len(off)).astype(np.float32)
     angs = a_deg + np.arange(-2, 3) * step_deg
     sc = roi.scores(pts, dirs, xs, ys, angs, polarity, greedy, _seg_matrix(model, pts, lev))
     k, p = np.unravel_index(int(np.argmax(sc)), sc.shape)

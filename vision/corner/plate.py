@@ -95,7 +95,7 @@ def region_energy(pyr, origin, e1, e2, a0: float, a1: float, levels, want_sigma:
             break
         f = 2.0 ** k
         n = int((a1 - a0) // f)
-        nbs = int(np.clip(n // MIN_BLOCK_PX, 1, BLOCKS))
+        nbs = min(max(n // MIN_BLOCK_PX, 1), BLOCKS)   # plain ints: np.clip on a scalar is slow
         n = n // nbs * nbs
         if n < 6:
             break
@@ -106,11 +106,14 @@ def region_energy(pyr, origin, e1, e2, a0: float, a1: float, levels, want_sigma:
         M = np.array([[e1[0], e2[0], t[0]], [e1[1], e2[1], t[1]]])
         patch = cv2.warpAffine(img, M.astype(np.float32), (n, n),
                                flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
-                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+                               borderMode=cv2.BORDER_REPLICATE).astype(np.float32, copy=False)
         h, w = img.shape
-        cq = np.array([[0, 0], [n - 1, 0], [0, n - 1], [n - 1, n - 1]], np.float64) @ M[:, :2].T + M[:, 2]
-        if (cq[:, 0] > 0.5).all() and (cq[:, 0] < w - 1.5).all() and (cq[:, 1] > 0.5).all() \
-                and (cq[:, 1] < h - 1.5).all():
+        # the patch's four corners in the level image (plain floats: tiny numpy arrays are slow)
+        m00, m01, m02, m10, m11, m12 = M.ravel().tolist()
+        r = n - 1
+        cqx = (m02, r * m00 + m02, r * m01 + m02, r * m00 + r * m01 + m02)
+        cqy = (m12, r * m10 + m12, r * m11 + m12, r * m10 + r * m11 + m12)
+        if min(cqx) > 0.5 and max(cqx) < w - 1.5 and min(cqy) > 0.5 and max(cqy) < h - 1.5:
             ok = np.ones((n, n), np.float32)
         else:
             jj = np.arange(n, dtype=np.float32)
@@ -171,16 +174,19 @@ def spectral_peak(pyr, origin, e1, e2, a0: float, a1: float, size_max: int = 128
     patch -= float(patch.mean())
     dft = cv2.dft(patch * w, flags=cv2.DFT_COMPLEX_OUTPUT)
     spec = np.fft.fftshift(dft[..., 0] ** 2 + dft[..., 1] ** 2)
-    local = np.maximum(cv2.medianBlur(spec, 5)[use], np.sqrt(spec[inner] * spec[outer]))
-    ratio = spec[use] / np.maximum(local, 1e-6 * float(spec.mean()) + 1e-12)
+    flat = spec.ravel()              # flat indices (the masks' row-major order): cheaper gathers
+    s_use = flat.take(use)
+    local = np.maximum(cv2.medianBlur(spec, 5).ravel().take(use), np.sqrt(flat.take(inner) * flat.take(outer)))
+    ratio = s_use / np.maximum(local, 1e-6 * float(spec.mean()) + 1e-12)
     return float(ratio.max())
 
 
 @functools.lru_cache(maxsize=4)
 def _spectral_tools(size: int):
-    """(2-D Hann window, mask of the frequencies searched: periods 2 to size / 3 px, one
-    half-plane, and for each of them the indices of the frequencies RADIAL_STEP bins nearer
-    zero and farther out in the same direction) for a size x size spectrum (zero frequency at the centre)."""
+    """(2-D Hann window, flat indices of the frequencies searched: periods 2 to size / 3 px,
+    one half-plane, and for each of them the flat indices of the frequencies RADIAL_STEP bins
+    nearer zero and farther out in the same direction) for a size x size spectrum (zero
+    frequency at the centre)."""
     h = np.hanning(size).astype(np.float32)
     yy, xx = np.mgrid[0:size, 0:size]
     c = size // 2
@@ -188,9 +194,11 @@ def _spectral_tools(size: int):
     use = (r >= 3.0) & ((yy > c) | ((yy == c) & (xx > c)))
     def along(dr):
         f = np.maximum(r[use] + dr, 1.0) / r[use]
-        return (np.clip(np.rint(c + (yy[use] - c) * f), 0, size - 1).astype(int),
-                np.clip(np.rint(c + (xx[use] - c) * f), 0, size - 1).astype(int))
-    return np.outer(h, h), use, along(-RADIAL_STEP), along(RADIAL_STEP)
+        yi = np.clip(np.rint(c + (yy[use] - c) * f), 0, size - 1).astype(int)
+        xi = np.clip(np.rint(c + (xx[use] - c) * f), 0, size - 1).astype(int)
+        return yi * size + xi
+    # as flat indices into the (size, size) spectrum
+    return np.outer(h, h), np.flatnonzero(use), along(-RADIAL_STEP), along(RADIAL_STEP)
 
 
 def _block_coherence(patch, ok, nbs: int, q: int) -> np.ndarray:

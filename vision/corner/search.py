@@ -84,10 +84,17 @@ def _arm_scores(model, roi, lev, x, y, a, polarity):
     yl = np.array([(y + 0.5) / 2 ** lev - 0.5], np.float32)
     out = []
     for k in (0, 1):
-        sel = lab == k
-        p, d = pts[sel], dirs[sel]
+        akey = ("arm_pts", lev, len(pts), k)     # each arm's points: once per model
+        arm = model._cache.get(akey)
+        if arm is None:
+            sel = lab == k
+            arm = model._cache.setdefault(akey, (pts[sel], dirs[sel]) if sel.any() else None)
+        if arm is None:
+            out.append(0.0)
+            continue
+        p, d = arm
         out.append(max(0.0, float(roi.scores(p, d, xl, yl, [a], polarity,
-                                             seg=_seg_matrix(model, p, lev))[0, 0])) if sel.any() else 0.0)
+                                             seg=_seg_matrix(model, p, lev))[0, 0])))
     return out
 
 
@@ -122,16 +129,20 @@ def _arm_edge_z(model, roi, x, y, a, sigma_img, polarity):
     R = _rot(math.radians(a)).astype(np.float64)
     q = pts.astype(np.float64) @ R.T + [x, y]
     d = dirs.astype(np.float64) @ R.T
-    def across(off):
-        p = q + off * d
-        gx = roi.sample(roi.gx, p[:, 0:1].astype(np.float32), p[:, 1:2].astype(np.float32))[:, 0]
-        gy = roi.sample(roi.gy, p[:, 0:1].astype(np.float32), p[:, 1:2].astype(np.float32))[:, 0]
-        return gx * d[:, 0] + gy * d[:, 1]
     # an edge is a peak of the gradient across the arm: what is as strong EDGE_SIDE_PX to
-    # either side (a ramp, what the plate diffuses from under it, vignetting) does not count
-    c0, cp, cm = across(0.0), across(EDGE_SIDE_PX), across(-EDGE_SIDE_PX)
+    # either side (a ramp, what the plate diffuses from under it, vignetting) does not count.
+    # The three lines are sampled in one remap per gradient map: (3 N, 1) points
+    p = np.concatenate([q + off * d for off in (0.0, EDGE_SIDE_PX, -EDGE_SIDE_PX)])
+    px, py = p[:, 0:1].astype(np.float32), p[:, 1:2].astype(np.float32)
+    gx = roi.sample(roi.gx, px, py)[:, 0].reshape(3, -1)
+    gy = roi.sample(roi.gy, px, py)[:, 0].reshape(3, -1)
+    c0, cp, cm = gx * d[:, 0] + gy * d[:, 1]
     sig_seg = max(sigma_img, 0.3) * _segment_noise(float(model.smooth_sigma))
-    ids, n = model.segments(pts, 0)
+    key = ("seg_ids", 0, len(pts))      # depends on the model only: once per model
+    seg = model._cache.get(key)
+    if seg is None:
+        seg = model._cache.setdefault(key, model.segments(pts, 0))
+    ids, n = seg
     out = []
     for k in (0, 1):
         sel = lab == k
@@ -373,13 +384,17 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
         ext = (extend.unit_gradients(img_e, model.min_contrast), gray.shape)
     step0 = math.degrees(1.0 / r0)
 
+    surf_memo = {}   # pose -> plate score: candidates refined from different starts meet
+
     def score(x, y, a, roi, roi1, surface=None):
         F = _shape_score(model, roi, x, y, a, polarity, ext, roi1, sn if lam < 1 else None)
         if surface is not None:          # a sub-pixel step does not change what is inside
             s, tg, tl = surface
         elif lam < 1:
-            near = plate.near_margin(plate.edge_sigma(model, gray, x, y, a)) if model.has_arms else None
-            s, tg, tl = _surface(model, gray, ppyr, x, y, a, sn, near)
+            if (x, y, a) not in surf_memo:
+                near = plate.near_margin(plate.edge_sigma(model, gray, x, y, a)) if model.has_arms else None
+                surf_memo[(x, y, a)] = _surface(model, gray, ppyr, x, y, a, sn, near)
+            s, tg, tl = surf_memo[(x, y, a)]
         else:
             s, tg, tl = 0.0, 0.0, 0.0
         return CornerMatch(x, y, a, float(np.clip(_hybrid(F, s, lam), 0, 1)), F, s, tg, tl)
