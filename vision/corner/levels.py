@@ -198,6 +198,8 @@ class _Roi:
         """Shape scores of poses (every angle x every (x, y)), shape (A, P); ``seg``: the
         points' segment matrix for ``ignore_local_polarity`` (see :func:`_combine`)."""
         out = np.empty((len(angles_deg), len(xs)), np.float32)
+        if greedy is None:
+            return self._scores_all(pts, dirs, xs, ys, angles_deg, polarity, seg, out)
         for k, a_deg in enumerate(angles_deg):
             R = _rot(math.radians(a_deg))
             q = pts @ R.T
@@ -217,6 +219,27 @@ class _Roi:
                 out[k] = _combine(c, polarity, 1, seg)
             else:
                 out[k] = self._greedy(flat, inside, d, polarity, seg, *greedy)
+        return out
+
+    def _scores_all(self, pts, dirs, xs, ys, angles_deg, polarity, seg, out):
+        """:meth:`scores` without early termination, every angle in one vectorized pass
+        (A, P, N); the same element-wise arithmetic as one angle at a time."""
+        rs = [_rot(math.radians(a_deg)) for a_deg in angles_deg]
+        q = np.stack([pts @ R.T for R in rs])            # (A, N, 2)
+        d = np.stack([dirs @ R.T for R in rs])
+        px = np.rint(q[:, None, :, 0] + (xs - self.x0)[None, :, None]).astype(np.int32)
+        py = np.rint(q[:, None, :, 1] + (ys - self.y0)[None, :, None]).astype(np.int32)
+        # 0 <= p < size as one unsigned comparison (a negative int32 is a large uint32)
+        inside = (px.view(np.uint32) < self.w) & (py.view(np.uint32) < self.h)
+        flat = py * self.w + px  # one flat gather per map is cheaper than 2-D fancy indexing
+        outside = None if inside.all() else ~inside
+        if outside is not None:
+            flat[outside] = 0    # read anything; the cosine is zeroed below
+        c = np.take(self.ux_flat, flat) * d[:, None, :, 0] + np.take(self.uy_flat, flat) * d[:, None, :, 1]
+        if outside is not None:
+            c[outside] = 0.0
+        for k in range(len(rs)):
+            out[k] = _combine(c[k], polarity, 1, seg)
         return out
 
     def _greedy(self, flat, inside, d, polarity, seg, s_min, g):
