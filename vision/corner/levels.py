@@ -144,10 +144,11 @@ def _coarse(model, img_l, lev, angles_deg, polarity, n_cand, thr):
         # each angle's own maxima too: a film corner a few pixels from the plate's, turned a
         # few degrees from it, would otherwise hide the plate's maximum under its own
         pk = (acc >= cv2.dilate(acc, np.ones((3, 3), np.uint8))) & (acc >= thr)
-        ys, xs = np.nonzero(pk)
-        if len(xs):
-            top = np.argsort(-acc[ys, xs])[:n_cand]
-            per_angle += [(float(acc[ys[i], xs[i]]), int(xs[i]), int(ys[i]), k) for i in top]
+        idx = np.flatnonzero(pk)           # row-major, as np.nonzero; flat gathers are cheaper
+        if len(idx):
+            vals = acc.ravel().take(idx)
+            top = np.argsort(-vals)[:n_cand]
+            per_angle += [(float(vals[i]), int(idx[i] % W), int(idx[i] // W), k) for i in top]
     peaks = (best >= cv2.dilate(best, np.ones((3, 3), np.uint8))) & (best >= thr)
     ys, xs = np.nonzero(peaks)
     order = np.argsort(-best[ys, xs])[:n_cand]
