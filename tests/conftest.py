@@ -103,12 +103,19 @@ def start_ur_emulator():
         emu.stop()
 
 
+#: marker -> (the variable that runs its tests, why they are skipped otherwise)
+OPT_IN = {"bench": ("CELLCTL_BENCH", "a timing measurement: run by benchmarks/ (CELLCTL_BENCH=1)"),
+          "long": ("CELLCTL_LONG", "a long end-to-end run: CELLCTL_LONG=1 runs it")}
+
+
 def pytest_collection_modifyitems(config, items):
     """Tests marked ``bench`` time things: they run only under a benchmark that sets
-    CELLCTL_BENCH=1 (tests check correctness; timings live in benchmarks/)."""
-    if os.environ.get("CELLCTL_BENCH") == "1":
-        return
-    skip = pytest.mark.skip(reason="a timing measurement: run by benchmarks/ (CELLCTL_BENCH=1)")
-    for item in items:
-        if "bench" in item.keywords:
-            item.add_marker(skip)
+    CELLCTL_BENCH=1 (tests check correctness; timings live in benchmarks/).  Tests
+    marked ``long`` run with CELLCTL_LONG=1 (the default suite keeps to ~10 minutes)."""
+    for mark, (var, why) in OPT_IN.items():
+        if os.environ.get(var) == "1":
+            continue
+        skip = pytest.mark.skip(reason=why)
+        for item in items:
+            if mark in item.keywords:
+                item.add_marker(skip)

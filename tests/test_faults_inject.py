@@ -9,6 +9,11 @@ following cycle must run and end OK.  The drip recipe is used (fast and
 deterministic in the simulated cell); the calibration and the models come
 from the world's truth (:mod:`mocks.sim_commission`), so the wizard is
 not part of what is tested here.
+
+That 15-cycle run takes a minute or more: its tests are marked ``long`` (run with
+CELLCTL_LONG=1); test_faults_cell.py checks each fault's code and recovery in process,
+and test_run_cmd.py an injected fault through the CLI, in the default suite.  The
+e-stop and the --inject parsing below are in the default suite.
 """
 
 from __future__ import annotations
@@ -62,6 +67,7 @@ def injected_run(commissioned):
             "wall_s": time.monotonic() - t0, "config": commissioned}
 
 
+@pytest.mark.long
 def test_run_with_every_fault_completes_all_cycles_and_exits_1(injected_run):
     p = injected_run["proc"]
     assert p.returncode == 1, p.stderr[-3000:]     # done, but the injected cycles faulted
@@ -71,6 +77,7 @@ def test_run_with_every_fault_completes_all_cycles_and_exits_1(injected_run):
         assert f"{name}@cycle={cycle}" in p.stderr
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("name", list(PLAN))
 def test_injected_fault_reports_its_code_and_the_next_cycle_runs(injected_run, name):
     rows = injected_run["by_cycle"]
@@ -85,17 +92,20 @@ def test_injected_fault_reports_its_code_and_the_next_cycle_runs(injected_run, n
     assert after is not None and after["result"] == "ok" and after["fault_code"] == 0, after
 
 
+@pytest.mark.long
 def test_json_stdout_holds_nothing_but_one_json_line_per_cycle(injected_run):
     assert injected_run["noise"] == []
     assert len(injected_run["lines"]) == CYCLES
 
 
+@pytest.mark.long
 def test_clean_cycles_between_faults_pick_the_true_upper_part(injected_run):
     faulted = {c for n, c in PLAN.items() if EXPECTED[n][0] == "fault"}
     clean = [r for r in injected_run["lines"] if r["cycle"] not in faulted]
     assert clean and all(r["result"] == "ok" and r["true_pick_ok"] for r in clean), clean
 
 
+@pytest.mark.long
 def test_cycle_log_holds_every_cycle_with_its_fault_code(injected_run):
     from controller.config import load_config, resolve_path
     cfg = load_config(injected_run["config"])
@@ -117,6 +127,7 @@ def test_cycle_log_holds_every_cycle_with_its_fault_code(injected_run):
         assert rec["status"] == line["result"]
 
 
+@pytest.mark.long
 def test_run_output_and_log_never_show_the_plc_password(injected_run):
     p = injected_run["proc"]
     assert SECRET not in p.stdout and SECRET not in p.stderr
