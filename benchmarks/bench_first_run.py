@@ -115,6 +115,9 @@ def main(argv=None) -> int:
               f"load {load[0]:.1f} -> {load[1]:.1f}")
     for k, ok in checks.items():
         print(f"  [{'x' if ok else ' '}] {k}")
+    for s in screen_lines(raw):     # what failed the warning check, in full
+        if s.startswith(("warning:", "error:")):
+            print(f"  -> {s}")
     print("\n".join(trimmed(raw)))
     if not args.no_write:
         write_section("first-run", _markdown(rows, checks, raw, args))

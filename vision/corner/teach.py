@@ -278,7 +278,7 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
             again.teach_info["warnings"].append(
                 f"the inside of the corner is {why}: not a texture-less plate, the model is every "
                 "edge of the shape ROI and scores by its shape alone")
-            log.warning("teach: %s", again.teach_info["warnings"][-1])
+            log.info("teach: %s", again.teach_info["warnings"][-1])
             return again
         if lambda_ is None and not model.has_arms:
             model.lambda_ = 1.0
@@ -288,6 +288,9 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
     model.teach_info = info
     log.info("taught corner at (%.1f, %.1f): %s, %d points, radius %.0f px", cx, cy, info["kind"],
              len(model.points_xy), model.radius_px)
+    # the warnings travel with the model (teach_info["warnings"]): the caller says them
+    # where the user can act (teach-corner prints them; the wizard's target corner is
+    # textured by design and its log has them)
     for wmsg in info["warnings"]:
-        log.warning("teach: %s", wmsg)
+        log.info("teach: %s", wmsg)
     return model
