@@ -252,6 +252,10 @@ def test_an_injected_fault_shows_in_the_alarms_and_reset_after_login_clears_it(c
         page.wait_for_selector("#alarms-active tbody tr", timeout=5000)
         wait_js(page, "[...document.querySelectorAll('#alarms-active tbody tr')].some("
                       "r => r.children[0].textContent === '2')", timeout=5000)
+        # the alarm comes with the fault (Aborting); the page shows Aborted when its next
+        # state message arrives
+        wait_js(page, "document.getElementById('state').innerText.trim() === 'Aborted'",
+                timeout=5000)
         assert _text(page, "#state") == "Aborted"
         wait_js(page, "document.querySelector('#stacklight .lamp.red').classList"
                                ".contains('on')", timeout=5000)
