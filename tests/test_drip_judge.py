@@ -9,26 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from mocks.drip_part import DripPartSpec, random_design
-from mocks.drip_scene import DripScene, render_drip_scene, teach_scene, truth
-from vision.drip import DripPart, DripResult, judge_drip, pick_order, teach_drip
+from mocks.drip_part import DripPartSpec
+from mocks.drip_scene import DripScene, render_drip_scene, truth
+from drip_fixtures import model, other  # noqa: F401 (shared fixtures)
+from vision.drip import DripPart, DripResult, judge_drip, pick_order
 from vision.drip.api import rejudge
 from vision.drip.judge import PAPER_ALPHA, PAPER_BETA, entropy_bits, overlap_roi
 from vision.drip.locate import Match, Pyramid
-
-
-@pytest.fixture(scope="module")
-def model():
-    ts = teach_scene(angle_deg=0.0)
-    return teach_drip(render_drip_scene(ts), (ts.parts[0].x_px, ts.parts[0].y_px), 0.0)
-
-
-@pytest.fixture(scope="module")
-def other():
-    d = random_design(np.random.default_rng(3))
-    ts = teach_scene(-25.0, design=d)
-    t = truth(ts)[0]
-    return d, teach_drip(render_drip_scene(ts), (t["x"], t["y"]), t["angle_deg"])
 
 
 # (lower part, upper part): chamber over chamber, tube over chamber, crossing bodies

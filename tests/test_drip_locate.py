@@ -10,25 +10,11 @@ import numpy as np
 import pytest
 
 from cellctl.errors import ImageError, ModelError
-from mocks.drip_part import DripPartSpec, random_design
+from mocks.drip_part import DripPartSpec
 from mocks.drip_scene import DripScene, random_drip_scene, render_drip_scene, teach_scene, truth
+from drip_fixtures import model, other  # noqa: F401 (shared fixtures)
 from vision.drip import DripModel, judge_drip, max_matches, pick_order, teach_drip, to_gray
 from vision.model_io import load_drip_model, save_drip_model
-
-
-@pytest.fixture(scope="module")
-def model():
-    ts = teach_scene(angle_deg=0.0)
-    return teach_drip(render_drip_scene(ts), (ts.parts[0].x_px, ts.parts[0].y_px), 0.0)
-
-
-@pytest.fixture(scope="module")
-def other():
-    """Another supplier's design (elliptical chambers, thin tubes) and its model."""
-    d = random_design(np.random.default_rng(3))
-    ts = teach_scene(-25.0, design=d)
-    t = truth(ts)[0]
-    return d, teach_drip(render_drip_scene(ts), (t["x"], t["y"]), t["angle_deg"])
 
 
 def _adiff(a, b):
