@@ -19,7 +19,7 @@ import math
 import cv2
 import numpy as np
 
-from vision.corner.image import gradients
+from vision.corner.image import gradients, magnitude
 
 LEVEL = 2                 # pyramid level of the extension check (4 px per pixel)
 SEG_PX = 24.0             # segment length along an arm
@@ -41,7 +41,7 @@ def level_image(gray: np.ndarray) -> np.ndarray:
 def unit_gradients(img_l: np.ndarray, thr: float) -> tuple[np.ndarray, np.ndarray]:
     """Unit gradients of a level image (ridge-normalised as in the search; 0 below ``thr``)."""
     gx, gy = gradients(img_l.astype(np.float32), 1.0)
-    mag = cv2.magnitude(gx, gy)
+    mag = magnitude(gx, gy)
     lm = cv2.dilate(mag, np.ones((3, 3), np.uint8))
     with np.errstate(divide="ignore"):
         inv = 1.0 / lm

@@ -25,7 +25,7 @@ import math
 import cv2
 import numpy as np
 
-from vision.corner.image import gradients
+from vision.corner.image import gradients, magnitude
 
 SUBPIX_RANGE = 3.0  # px searched along each template normal in the sub-pixel fit
 COARSE_POINTS = 80  # template points used at the coarsest level (evenly thinned)
@@ -47,7 +47,7 @@ def _unit(gx, gy, thr):
     the edge profile, so the score peaks sharply at the edge instead of forming
     a plateau as wide as the blurred edge.  Below ``thr`` a point has no orientation.
     """
-    mag = cv2.magnitude(gx, gy)
+    mag = magnitude(gx, gy)
     lm = cv2.dilate(mag, _RIDGE)
     with np.errstate(divide="ignore"):
         inv = 1.0 / lm                      # a plain division and a mask: faster than where=

@@ -24,7 +24,7 @@ from cellctl.errors import ImageError
 from vision.corner import extend, plate
 from vision.corner import surface as surf
 from vision.corner.arms import arm_points, find_arms
-from vision.corner.image import check_roi, gradients, to_gray
+from vision.corner.image import check_roi, gradients, magnitude, to_gray
 from vision.corner.model import POLARITIES, CornerModel, _default_surface_roi, _subpixel_edges, surf_gain
 
 log = logging.getLogger(__name__)
@@ -58,7 +58,7 @@ def _edges(gray, roi, smooth_sigma, canny_low, canny_high, min_component_px, dom
     x0, y0, x1, y1 = roi
     g32 = gray.astype(np.float32)
     gx, gy = gradients(g32, smooth_sigma)
-    mag = cv2.magnitude(gx, gy)
+    mag = magnitude(gx, gy)
     sm = cv2.GaussianBlur(gray, (0, 0), smooth_sigma) if smooth_sigma > 0 else gray
     roi_mag = mag[y0:y1, x0:x1]
     # noise-relative thresholds: gradient magnitudes of noise are Rayleigh-distributed
