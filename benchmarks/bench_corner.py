@@ -59,11 +59,18 @@ def _cli(argv):
     return rc, out.getvalue()
 
 
-def _teach_cli(t: cf.Teach, model_path: str) -> dict:
+def _teach_cli(t: cf.Teach, model_path: str, every_edge: bool = False) -> dict | None:
+    """teach-corner's JSON report, or None where it refused the image (no two arms found:
+    it then writes no model and says so on one line)."""
+    if os.path.exists(model_path):
+        os.remove(model_path)
     rc, out = _cli(["vision", "teach-corner", t.path, "--corner", f"{t.corner_xy[0]},{t.corner_xy[1]}",
                     "--shape-roi", ",".join(str(v) for v in t.shape_roi),
-                    "--surface-roi", ",".join(str(v) for v in t.surface_roi), "-o", model_path, "--json"])
+                    "--surface-roi", ",".join(str(v) for v in t.surface_roi), "-o", model_path, "--json"]
+                   + (["--every-edge"] if every_edge else []))
     if rc != 0:
+        if not every_edge and not os.path.exists(model_path):
+            return None
         raise RuntimeError(f"teach-corner failed on {t.path} (exit {rc})")
     return json.loads(out.strip().splitlines()[-1])
 
@@ -83,17 +90,28 @@ def run_family(fam: cf.Family, use_linemod: bool, tmpdir: str):
         if not items:
             continue
         mpath = os.path.join(tmpdir, f"{fam.name}_{ti}.npz")
-        teach_info.append(_teach_cli(t, mpath))
-        model = load_corner_model(mpath)
+        info = _teach_cli(t, mpath)
         paths = [p for p, _ in items]
-        found = _find_cli(mpath, paths)
+        if info is None:
+            # teach-corner refused the image (no two arms): the hybrid has no model and answers
+            # nothing on that camera; the shape-alone peer gets the every-edge model, as a user
+            # of a plain shape matcher would teach it
+            teach_info.append({"refused": True})
+            _teach_cli(t, mpath, every_edge=True)
+            found = [{"found": False, "x": None, "y": None, "angle_deg": None, "score": None,
+                      "ms": math.nan} for _ in paths]
+        else:
+            teach_info.append(info)
+            found = _find_cli(mpath, paths)
+        model = load_corner_model(mpath)
         train = cv2.imread(t.path, cv2.IMREAD_GRAYSCALE)
         ncc = NccPeer(train, t.corner_xy, t.shape_roi, ANGLES)
         lm = linemod(train, t.corner_xy, t.shape_roi, ANGLES, paths, tmpdir) if use_linemod else None
         for k, ((path, truth), rec) in enumerate(zip(items, found)):
             img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
             outs = {"hybrid": (rec["x"] if rec["found"] else math.nan, rec["y"] if rec["found"] else math.nan,
-                               rec["angle_deg"] or 0.0, rec["score"] or 0.0, rec["ms"] or 0.0)}
+                               rec["angle_deg"] or 0.0, rec["score"] or 0.0,
+                               math.nan if rec["ms"] is None else rec["ms"])}
             t0 = time.perf_counter()
             m = find_corner(model, img, min_score=0, lambda_=1.0)
             outs["shape"] = (m.x, m.y, m.angle_deg, m.score, (time.perf_counter() - t0) * 1e3) if m else \
@@ -135,6 +153,7 @@ def _family_md(name, per, n_pos, n_neg, teach_info):
     lines = [f"### {name} ({n_pos} positives, {n_neg} negatives)", ""]
     if teach_info:
         lines += ["Taught: " + "; ".join(
+            "refused by teach-corner (no two arms; nothing found on this camera)" if i.get("refused") else
             f"{i.get('points', '?')} points" + (f", arms {i['arm_px'][0]:.0f} / {i['arm_px'][1]:.0f} px at "
                                                 f"{i['arm_angle_deg']:.2f} deg" if i.get("arm_px") else "")
             for i in teach_info), ""]
@@ -147,7 +166,7 @@ def _family_md(name, per, n_pos, n_neg, teach_info):
         cv = curve(rows)
         bt, bf = max(cv, key=lambda c: (c[1], -abs(c[0] - thr)))
         top1 = np.mean([min(r[2], RIGHT_PX) for r in rows if r[0]]) if n_pos else math.nan
-        ms = [r[4] for r in rows]
+        ms = [r[4] for r in rows if math.isfinite(r[4])] or [math.nan]
         lines.append(f"| {m} | {thr:.2f} | {d['f1']:.3f} | {d['p']:.3f} | {d['r']:.3f} | {bf:.3f} ({bt:.2f}) | "
                      f"{d['capped']:.2f} | {top1:.2f} | {d['err']:.2f} | {d['ang']:.3f} | "
                      f"{np.median(ms):.0f} | {np.percentile(ms, 95):.0f} |")
@@ -188,7 +207,7 @@ def run_timing(fam: cf.Family, tmpdir: str, n: int = 12) -> dict:
     from vision.corner import find_corners
     from vision.model_io import load_corner_model
     mpath = os.path.join(tmpdir, "timing.npz")
-    _teach_cli(fam.teach[0], mpath)
+    next(t for t in fam.teach if _teach_cli(t, mpath) is not None)   # the first one it takes
     model = load_corner_model(mpath)
     imgs = [cv2.imread(p, cv2.IMREAD_UNCHANGED) for p, _, _ in fam.items[:n]]
     find_corners(model, imgs[0])  # warm-up

@@ -74,6 +74,24 @@ def test_excluding_one_arm_leaves_no_corner_and_says_so():
     assert any("no two straight arms" in w for w in model.teach_info["warnings"])
 
 
+def test_teach_corner_refuses_a_corner_without_two_arms_unless_every_edge_is_asked(tmp_path, capsys):
+    train, out = tmp_path / "train.png", tmp_path / "m.npz"
+    cv2.imwrite(str(train), render_dp_scene(_scene()))
+    shape_roi, surface_roi = _square_rois(PLATE.x_px, PLATE.y_px)
+    argv = ["vision", "teach-corner", str(train), "--corner", f"{PLATE.x_px},{PLATE.y_px}",
+            "--shape-roi", ",".join(map(str, shape_roi)), "--surface-roi", ",".join(map(str, surface_roi)),
+            "--exclude", "390,300,412,451", "-o", str(out)]
+    assert main(argv) != 0
+    err = capsys.readouterr().err
+    assert "no two straight arms" in err and "--mask" in err and "--every-edge" in err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+    assert main(argv + ["--every-edge", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rep["kind"] == "edges" and not rep["warnings"]
+    assert not load_corner_model(out).has_arms
+
+
 def test_a_mask_keeps_only_what_it_covers():
     img = render_dp_scene(_scene())
     shape_roi, surface_roi = _square_rois(PLATE.x_px, PLATE.y_px)

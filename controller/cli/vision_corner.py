@@ -48,6 +48,10 @@ def register(sub) -> None:
                    help="ignore the edges in this rectangle (repeatable)")
     p.add_argument("--show", metavar="FILE.png",
                    help="write the training image with the model's points and surface region drawn")
+    p.add_argument("--every-edge", action="store_true",
+                   help="keep every edge of the shape ROI as the template (the first release's model) "
+                        "instead of the corner's two arms; without it a corner whose two arms are not "
+                        "found is refused")
     p.add_argument("-o", "--output", required=True, metavar="MODEL")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_teach)
@@ -80,9 +84,17 @@ def _teach(args) -> int:
     mask = _read(args.mask) if args.mask else None
     exclude = [floats(r, 4, "--exclude") for r in args.exclude]
     model = teach_corner(img, corner, shape_roi, surface_roi, polarity=args.polarity,
-                         lambda_=args.lambda_, mask=mask, exclude=exclude)
-    save_corner_model(args.output, model)
+                         lambda_=args.lambda_, mask=mask, exclude=exclude, arms=not args.every_edge)
     ti = model.teach_info
+    if not args.every_edge and ti.get("kind") == "edges" and ti.get("arms_missing"):
+        # every edge of a square ROI centred on a plate corner is mostly background that the
+        # next image does not have: such a model finds nothing; say so instead of writing it
+        raise ImageError(f"no two straight arms through the corner at {corner[0]:.1f},{corner[1]:.1f}: "
+                         "one of the plate's edges is too faint or broken in this image (what lies "
+                         "outside it may match the plate's level); teach on another image, say which "
+                         "edges belong with --mask IMAGE or --exclude X0,Y0,X1,Y1, or keep every edge "
+                         "of the ROI with --every-edge; no model written")
+    save_corner_model(args.output, model)
     info = {"model": args.output, "kind": ti.get("kind"), "points": int(len(model.points_xy)),
             "radius_px": round(model.radius_px, 1),
             "edge_points": ti.get("edge_points"), "kept": ti.get("kept"), "dropped": ti.get("dropped"),

@@ -209,7 +209,7 @@ def teach_corner(image, corner_xy, shape_roi, surface_roi=None, *, polarity: str
             info["warnings"].append(f"the arms meet {np.hypot(*corner_rel):.1f} px from the given corner")
     else:
         xs, ys, normals = xs[long_], ys[long_], normals[long_]
-        info.update(kind="edges", kept=int(len(xs)), dropped=0)
+        info.update(kind="edges", kept=int(len(xs)), dropped=0, arms_missing=bool(arms))
         if arms:
             info["warnings"].append("no two straight arms through the corner: the template is every "
                                     "edge of the shape ROI")
