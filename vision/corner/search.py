@@ -12,6 +12,9 @@ Image frame: x right, y down, pixels; a positive angle turns +x toward +y.
    score of the corner's interior (:func:`vision.corner.plate.plate_score`: energy at
    1-8 px scales against this image's own sensor noise).  Both are in [0, 1]; ``U`` is
    high only when both are, and ``lambda_ = 1`` gives the shape score alone.
+3. Occlusion (:func:`_occluded`): the plate lies on top of everything, so a candidate with
+   another candidate's sharp corner inside its interior is not the plate (a film's or the
+   module's corner around the plate's).
 """
 
 from __future__ import annotations
@@ -115,7 +118,7 @@ def _segment_noise(sigma_px: float, seg_px: int = 24) -> float:
     return float(m.std())
 
 
-def _arm_edge_z(model, roi, x, y, a, sigma_img, polarity):
+def _arm_edge_z(model, roi, x, y, a, sigma_img, polarity, sharp=None):
     """Each arm's share of 24 px segments that carry an edge above this image's noise:
     per segment min(1, z / EDGE_Z), z = |mean gradient across the arm| over its noise (the
     sensor sigma through the gradient filter, averaged along the segment); polarity free
@@ -148,6 +151,8 @@ def _arm_edge_z(model, roi, x, y, a, sigma_img, polarity):
         sel = lab == k
         if not sel.any():
             out.append(0.0)
+            if sharp is not None:
+                sharp.append(0.0)
             continue
         cnt = np.bincount(ids[sel], minlength=n).astype(float)
         ok = cnt >= 6
@@ -157,6 +162,11 @@ def _arm_edge_z(model, roi, x, y, a, sigma_img, polarity):
         # the difference of three segment means: its noise is about 1.2 times one's
         z = m / (1.2 * sig_seg * np.sqrt(24.0 / cnt[ok]))
         out.append(float(np.mean(np.clip(z / EDGE_Z, 0.0, 1.0))) if ok.any() else 0.0)
+        if sharp is not None:
+            # a sharp edge: above the noise, and most of its gradient a peak at the line
+            # (a diffused step seen through a plate is a ramp: as strong 6 px beside it)
+            pk = (z >= EDGE_Z) & (m >= SHARP_PEAK * np.abs(mean[0]))
+            sharp.append(float(np.mean(pk)) if ok.any() else 0.0)
     return out
 
 
@@ -204,14 +214,71 @@ def _reseat(model, roi, x, y, a, polarity, max_alt: int = 2):
     return out
 
 
-def _shape_score(model, roi, x, y, a, polarity, ext=None, roi1=None, sigma_img=None) -> float:
+SHARP_PEAK = 0.5          # an edge segment is sharp when this share of its gradient is a peak at the line
+NESTED = (0.7, 0.9)       # a sharp corner scoring this much inside a candidate's interior: 1 .. 0 left
+N_SUBPIXEL = 6            # candidates beyond the answers that may get the sub-pixel fit
+
+
+def _occluded(model, matches, edge_of, lam):
+    """Occlusion: the plate is the topmost layer, so nothing sharp lies inside its corner.
+
+    What lies under a diffuser plate is seen only through its diffusion (tens of pixels), so
+    a candidate with another candidate's *sharp* corner (both arms' edges peaks at their
+    lines, not ramps: ``edge_of``) inside its interior -- past the interior's margin from
+    both arms, at any depth -- is not the plate's corner: it is a film's or the module's
+    corner around the plate's.  Its plate score is scaled by ``(hi - s) / (hi - lo)``
+    clipped to [0, 1], ``s = min(F, sharpness)`` of the sharpest such corner.
+
+    Parameters
+    ----------
+    model : CornerModel
+        A two-arm model (``has_arms``).
+    matches : list of CornerMatch
+        Every scored candidate (image frame: x right, y down, pixels; a positive angle
+        turns +x toward +y).
+    edge_of : dict
+        ``(x, y, angle_deg)`` -> the geometric mean of the two arms' sharp-segment shares.
+    lam : float
+        The hybrid's shape weight (U recomputed with it).
+
+    Returns
+    -------
+    list of CornerMatch
+        The same candidates, in the same order, with S and U lowered where occluded.
+    """
+    o, e1, e2, _ = model.arm_frame()
+    lo, hi = NESTED
+    m_in = max(float(model.interior_px[0]), 4.0)
+    corners, bases = [], []
+    for m in matches:
+        R = _rot(math.radians(m.angle_deg)).astype(np.float64)
+        corners.append(np.array([m.x, m.y]) + R @ o)
+        bases.append(np.linalg.inv(np.column_stack([R @ e1, R @ e2])))
+    sharp = [min(m.shape_score, edge_of.get((m.x, m.y, m.angle_deg), 0.0)) for m in matches]
+    out = []
+    for i, m in enumerate(matches):
+        worst = 0.0
+        for j in range(len(matches)):
+            if j != i and sharp[j] > lo and (bases[i] @ (corners[j] - corners[i])).min() >= m_in:
+                worst = max(worst, sharp[j])
+        k = float(np.clip((hi - worst) / (hi - lo), 0.0, 1.0))
+        if k < 1.0:
+            s = m.surface_score * k
+            m = replace(m, surface_score=s, score=float(np.clip(_hybrid(m.shape_score, s, lam), 0, 1)))
+        out.append(m)
+    return out
+
+
+def _shape_score(model, roi, x, y, a, polarity, ext=None, roi1=None, sigma_img=None, parts=None) -> float:
     """F at a pose: the two arms' geometric mean for a corner, the mean over all points else.
 
     Each arm scores the better of full resolution and pyramid level 1 (``roi1``): at level 1
     the noise is halved and a soft edge twice as sharp, so a weak but straight edge keeps
     its orientation there.  ``ext``: (unit gradients at the extension level, image shape):
     each arm's score then also covers its taught extension as far as the image shows it
-    (weighted by length)."""
+    (weighted by length).  ``parts``: a dict that receives ``edge``, the geometric mean of
+    the two arms' shares of sharp segments (an edge above the noise whose gradient peaks at
+    the line: a sharp corner, not one diffused through a plate; 0 without ``sigma_img``)."""
     pts, dirs = _thin(model.points_xy, model.dirs_xy, 1500)
     xs, ys = np.array([x], np.float32), np.array([y], np.float32)
     if not model.has_arms:
@@ -223,7 +290,10 @@ def _shape_score(model, roi, x, y, a, polarity, ext=None, roi1=None, sigma_img=N
     lens = model.arm_frame()[3]
     f0 = _arm_scores(model, roi, 0, x, y, a, polarity)
     f1 = _arm_scores(model, roi1, 1, x, y, a, polarity) if roi1 is not None else [0.0, 0.0]
-    fz = _arm_edge_z(model, roi, x, y, a, sigma_img, polarity) if sigma_img else [0.0, 0.0]
+    sh = [] if (parts is not None and sigma_img) else None
+    fz = _arm_edge_z(model, roi, x, y, a, sigma_img, polarity, sh) if sigma_img else [0.0, 0.0]
+    if parts is not None:
+        parts["edge"] = math.sqrt(sh[0] * sh[1]) if sh else 0.0
     for k in (0, 1):
         fk = max(f0[k], f1[k], fz[k])
         fe, le = ext_sc[k]
@@ -385,9 +455,12 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
     step0 = math.degrees(1.0 / r0)
 
     surf_memo = {}   # pose -> plate score: candidates refined from different starts meet
+    edge_of = {}     # pose -> the arms' sharp-edge share (for the occlusion test)
 
     def score(x, y, a, roi, roi1, surface=None):
-        F = _shape_score(model, roi, x, y, a, polarity, ext, roi1, sn if lam < 1 else None)
+        parts = {}
+        F = _shape_score(model, roi, x, y, a, polarity, ext, roi1, sn if lam < 1 else None, parts)
+        edge_of[(x, y, a)] = parts.get("edge", 0.0)
         if surface is not None:          # a sub-pixel step does not change what is inside
             s, tg, tl = surface
         elif lam < 1:
@@ -418,7 +491,12 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
         ranked_0.sort(key=lambda t: -t[0].score)
     matches: list[CornerMatch] = []
     for i, (m, roi, roi1) in enumerate(ranked_0):
-        if subpixel and i < max_matches + 2:
+        # the sub-pixel fit changes F, not S: beyond the first few, a candidate that could
+        # not beat the answers already fitted even with F = 1 is not fitted
+        best = sorted((q.score for q in matches), reverse=True)
+        hopeless = (i >= max_matches + 2 and len(best) >= max_matches
+                    and _hybrid(1.0, m.surface_score, lam) <= best[max_matches - 1])
+        if subpixel and i < max_matches + N_SUBPIXEL and not hopeless:
             sign = 1.0
             if polarity == "ignore_global_polarity":
                 pts, dirs = _thin(model.points_xy, model.dirs_xy, 400)
@@ -429,6 +507,9 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
                       (m.surface_score, m.t_global, m.t_local))
         matches.append(m)
     matches.sort(key=lambda m: -m.score)
+    if lam < 1 and model.has_arms:
+        matches = _occluded(model, matches, edge_of, lam)
+        matches.sort(key=lambda m: -m.score)
     matches = [replace(m, angle_deg=(m.angle_deg + 180.0) % 360.0 - 180.0) for m in matches]
     out: list[CornerMatch] = []
     for m in matches:
