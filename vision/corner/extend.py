@@ -9,7 +9,9 @@ be as flat inside, but its edges end a few hundred pixels on.  At teach time the
 followed beyond the shape ROI on the training image (at pyramid level 2, 4 px per pixel,
 24 px segments, polarity free per segment) for as long as their edge is there; at find
 time the same stretch, as far as the image shows it, must carry the edge too: its
-segments' scores count into each arm's shape score with their length.
+segments' scores count into each arm's shape score with their length.  Where what lies
+outside matches the plate's level the edge cannot be seen: such stretches are left out
+(:func:`extension_scores`).
 """
 
 from __future__ import annotations
@@ -123,14 +125,79 @@ def _run(sc) -> int:
     return run
 
 
-def extension_scores(model, ux, uy, shape, x, y, angle_deg):
-    """Per arm (share of the taught extension, as far as the image shows it, over which the
-    edge runs on from the arm without a break, length in px); (nan, 0) where nothing of it
-    is in view.  The same rule as at teach time: the edge ends at two missing segments."""
+UNSEEN = 0.3             # an edge is unseen (not missing) where both sides differ by less than this share
+SIDE_PX = 12.0           # of the arm's contrast and the inside keeps the arm's level; sides this far out
+
+
+def _side_levels(img_l, p0, e, n, t0: float, t1: float, nseg: int):
+    """Per SEG_PX segment: mean level SIDE_PX along +n and along -n of the line ``p0 + t e``."""
+    f = 2.0 ** LEVEL
+    t = np.arange(t0, t1 - 1e-6, f)[: int(nseg * SEG_PX / f)]
+    h, w = img_l.shape
+    out = []
+    for side in (1.0, -1.0):
+        P = p0[None, :] + t[:, None] * e[None, :] + side * SIDE_PX * n[None, :]
+        xi = np.clip(np.rint((P[:, 0] + 0.5) / f - 0.5).astype(int), 0, w - 1)
+        yi = np.clip(np.rint((P[:, 1] + 0.5) / f - 0.5).astype(int), 0, h - 1)
+        v = img_l[yi, xi].astype(np.float64)
+        out.append(v.reshape(nseg, -1).mean(1) if nseg else v)
+    return out
+
+
+def _run_seen(sc, unseen) -> tuple[int, int]:
+    """:func:`_run` over the segments that can be judged: (judged segments from the start to
+    the last one carrying the edge before it ends, judged segments in all).  Unseen segments
+    neither carry nor break the edge."""
+    judged = [v for v, u in zip(sc, unseen) if not u]
+    return _run(judged), len(judged)
+
+
+def extension_scores(model, ux, uy, shape, x, y, angle_deg, img_l=None):
+    """How far each arm's edge runs on over its taught extension in this image.
+
+    Parameters
+    ----------
+    model : CornerModel
+        A two-arm model with ``arm_ext_px``.
+    ux, uy : ndarray (h, w), float32
+        Unit gradients of the image at :data:`LEVEL` (:func:`unit_gradients`).
+    shape : (int, int)
+        The full-resolution image's (H, W).
+    x, y, angle_deg : float
+        The pose (pixels, x right, y down; a positive angle turns +x toward +y).
+    img_l : ndarray (h, w), optional
+        The image at :data:`LEVEL`: segments where the edge is *unseen* (no edge, the two
+        sides' levels SIDE_PX out within UNSEEN of the arm's own contrast of each other, the
+        inside at the arm's inside level) are then left out -- what lies outside matches
+        the plate's level there, which says nothing about where the plate ends; beyond a
+        pad's end the inside is background, so that is not unseen.
+
+    Returns
+    -------
+    list of (float, float)
+        Per arm: the share of the judged segments over which the edge runs on from the arm
+        (:func:`_run`: it ends at GAP_SEGMENTS missing in a row), and the judged length in
+        px; (nan, 0) where nothing of it is in view or judged.
+    """
     out = []
     ext = np.asarray(model.arm_ext_px, np.float64)
-    for (O, E, N, ln), ek in zip(_arm_geometry(model, x, y, angle_deg), ext):
+    geo = _arm_geometry(model, x, y, angle_deg)
+    for k, ((O, E, N, ln), ek) in enumerate(zip(geo, ext)):
         lim = min(_border_limit(O, E, shape, BORDER_PX), ln + float(ek))
         sc = segment_scores(ux, uy, O, E, N, ln, lim)
-        out.append((_run(sc) / len(sc) if len(sc) else math.nan, len(sc) * SEG_PX))
+        if img_l is None or not len(sc):
+            out.append((_run(sc) / len(sc) if len(sc) else math.nan, len(sc) * SEG_PX))
+            continue
+        # where what lies outside matches the plate's level the edge is not seen: that is
+        # no evidence either way (a pad's end is: beyond it the inside is background, not
+        # the level the arm had inside)
+        Nin = N if N @ geo[1 - k][1] >= 0 else -N
+        na = int(ln // SEG_PX)
+        ia, oa = _side_levels(img_l, O, E, Nin, 0.0, na * SEG_PX, na) if na else (np.zeros(1), np.zeros(1))
+        i_arm, c_arm = float(np.median(ia)), float(np.median(ia - oa))
+        ie, oe = _side_levels(img_l, O, E, Nin, ln, lim, len(sc))
+        unseen = ((sc < PRESENT) & (np.abs(ie - oe) < UNSEEN * abs(c_arm))
+                  & (np.abs(ie - i_arm) < UNSEEN * abs(c_arm)))
+        run, seen = _run_seen(sc, unseen)
+        out.append((run / seen if seen else math.nan, seen * SEG_PX))
     return out

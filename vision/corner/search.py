@@ -12,7 +12,7 @@ Image frame: x right, y down, pixels; a positive angle turns +x toward +y.
    score of the corner's interior (:func:`vision.corner.plate.plate_score`: energy at
    1-8 px scales against this image's own sensor noise).  Both are in [0, 1]; ``U`` is
    high only when both are, and ``lambda_ = 1`` gives the shape score alone.
-3. Occlusion (:func:`_occluded`): the plate lies on top of everything, so a candidate with
+3. Occlusion (:func:`vision.corner.occlusion.occluded`): the plate lies on top of everything, so a candidate with
    another candidate's sharp corner inside its interior is not the plate (a film's or the
    module's corner around the plate's).
 """
@@ -34,6 +34,7 @@ from vision.corner.image import to_gray
 from vision.corner.levels import (_angles, _coarse, _from_level, _pyramid, _refine_level, _rot,
                                   _seg_matrix, _subpixel, _thin)
 from vision.corner.model import POLARITIES, CornerModel
+from vision.corner.occlusion import occluded
 from vision.corner.surface import surface_at
 
 log = logging.getLogger(__name__)
@@ -215,58 +216,7 @@ def _reseat(model, roi, x, y, a, polarity, max_alt: int = 2):
 
 
 SHARP_PEAK = 0.5          # an edge segment is sharp when this share of its gradient is a peak at the line
-NESTED = (0.7, 0.9)       # a sharp corner scoring this much inside a candidate's interior: 1 .. 0 left
 N_SUBPIXEL = 6            # candidates beyond the answers that may get the sub-pixel fit
-
-
-def _occluded(model, matches, edge_of, lam):
-    """Occlusion: the plate is the topmost layer, so nothing sharp lies inside its corner.
-
-    What lies under a diffuser plate is seen only through its diffusion (tens of pixels), so
-    a candidate with another candidate's *sharp* corner (both arms' edges peaks at their
-    lines, not ramps: ``edge_of``) inside its interior -- past the interior's margin from
-    both arms, at any depth -- is not the plate's corner: it is a film's or the module's
-    corner around the plate's.  Its plate score is scaled by ``(hi - s) / (hi - lo)``
-    clipped to [0, 1], ``s = min(F, sharpness)`` of the sharpest such corner.
-
-    Parameters
-    ----------
-    model : CornerModel
-        A two-arm model (``has_arms``).
-    matches : list of CornerMatch
-        Every scored candidate (image frame: x right, y down, pixels; a positive angle
-        turns +x toward +y).
-    edge_of : dict
-        ``(x, y, angle_deg)`` -> the geometric mean of the two arms' sharp-segment shares.
-    lam : float
-        The hybrid's shape weight (U recomputed with it).
-
-    Returns
-    -------
-    list of CornerMatch
-        The same candidates, in the same order, with S and U lowered where occluded.
-    """
-    o, e1, e2, _ = model.arm_frame()
-    lo, hi = NESTED
-    m_in = max(float(model.interior_px[0]), 4.0)
-    corners, bases = [], []
-    for m in matches:
-        R = _rot(math.radians(m.angle_deg)).astype(np.float64)
-        corners.append(np.array([m.x, m.y]) + R @ o)
-        bases.append(np.linalg.inv(np.column_stack([R @ e1, R @ e2])))
-    sharp = [min(m.shape_score, edge_of.get((m.x, m.y, m.angle_deg), 0.0)) for m in matches]
-    out = []
-    for i, m in enumerate(matches):
-        worst = 0.0
-        for j in range(len(matches)):
-            if j != i and sharp[j] > lo and (bases[i] @ (corners[j] - corners[i])).min() >= m_in:
-                worst = max(worst, sharp[j])
-        k = float(np.clip((hi - worst) / (hi - lo), 0.0, 1.0))
-        if k < 1.0:
-            s = m.surface_score * k
-            m = replace(m, surface_score=s, score=float(np.clip(_hybrid(m.shape_score, s, lam), 0, 1)))
-        out.append(m)
-    return out
 
 
 def _shape_score(model, roi, x, y, a, polarity, ext=None, roi1=None, sigma_img=None, parts=None) -> float:
@@ -285,7 +235,7 @@ def _shape_score(model, roi, x, y, a, polarity, ext=None, roi1=None, sigma_img=N
         return max(0.0, float(roi.scores(pts, dirs, xs, ys, [a], polarity,
                                          seg=_seg_matrix(model, pts, 0))[0, 0]))
     f = []
-    ext_sc = extend.extension_scores(model, ext[0][0], ext[0][1], ext[1], x, y, a) \
+    ext_sc = extend.extension_scores(model, ext[0][0], ext[0][1], ext[1], x, y, a, ext[2]) \
         if ext is not None else [(math.nan, 0.0)] * 2
     lens = model.arm_frame()[3]
     f0 = _arm_scores(model, roi, 0, x, y, a, polarity)
@@ -451,7 +401,7 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
     ext = None
     if model.has_arms and float(np.sum(model.arm_ext_px)) > 0:
         img_e = pyr[extend.LEVEL] if L >= extend.LEVEL else extend.level_image(gray)
-        ext = (extend.unit_gradients(img_e, model.min_contrast), gray.shape)
+        ext = (extend.unit_gradients(img_e, model.min_contrast), gray.shape, img_e)
     step0 = math.degrees(1.0 / r0)
 
     surf_memo = {}   # pose -> plate score: candidates refined from different starts meet
@@ -508,7 +458,8 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
         matches.append(m)
     matches.sort(key=lambda m: -m.score)
     if lam < 1 and model.has_arms:
-        matches = _occluded(model, matches, edge_of, lam)
+        matches = occluded(model, matches, edge_of,
+                           lambda m, s: float(np.clip(_hybrid(m.shape_score, s, lam), 0, 1)))
         matches.sort(key=lambda m: -m.score)
     matches = [replace(m, angle_deg=(m.angle_deg + 180.0) % 360.0 - 180.0) for m in matches]
     out: list[CornerMatch] = []
