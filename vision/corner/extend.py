@@ -134,14 +134,12 @@ def _side_levels(img_l, p0, e, n, t0: float, t1: float, nseg: int):
     f = 2.0 ** LEVEL
     t = np.arange(t0, t1 - 1e-6, f)[: int(nseg * SEG_PX / f)]
     h, w = img_l.shape
-    out = []
-    for side in (1.0, -1.0):
-        P = p0[None, :] + t[:, None] * e[None, :] + side * SIDE_PX * n[None, :]
-        xi = np.clip(np.rint((P[:, 0] + 0.5) / f - 0.5).astype(int), 0, w - 1)
-        yi = np.clip(np.rint((P[:, 1] + 0.5) / f - 0.5).astype(int), 0, h - 1)
-        v = img_l[yi, xi].astype(np.float64)
-        out.append(v.reshape(nseg, -1).mean(1) if nseg else v)
-    return out
+    P = (p0 + SIDE_PX * n)[None, :] + t[:, None] * e[None, :]
+    P = np.concatenate([P, P - (2.0 * SIDE_PX) * n[None, :]])       # +n side, then -n side
+    xi = np.clip(((P[:, 0] + 0.5) / f - 0.5).round().astype(np.intp), 0, w - 1)
+    yi = np.clip(((P[:, 1] + 0.5) / f - 0.5).round().astype(np.intp), 0, h - 1)
+    v = img_l[yi, xi].astype(np.float64).reshape(2, max(nseg, 1), -1).mean(2)
+    return v[0], v[1]
 
 
 def _run_seen(sc, unseen) -> tuple[int, int]:
@@ -185,7 +183,7 @@ def extension_scores(model, ux, uy, shape, x, y, angle_deg, img_l=None):
     for k, ((O, E, N, ln), ek) in enumerate(zip(geo, ext)):
         lim = min(_border_limit(O, E, shape, BORDER_PX), ln + float(ek))
         sc = segment_scores(ux, uy, O, E, N, ln, lim)
-        if img_l is None or not len(sc):
+        if img_l is None or not len(sc) or bool((sc >= PRESENT).all()):   # nothing unseen
             out.append((_run(sc) / len(sc) if len(sc) else math.nan, len(sc) * SEG_PX))
             continue
         # where what lies outside matches the plate's level the edge is not seen: that is
