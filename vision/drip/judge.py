@@ -41,6 +41,7 @@ import math
 import cv2
 import numpy as np
 
+from vision.drip import match as M
 from vision.drip import sharpness as SH
 from vision.drip import tubes as TB
 from vision.drip.locate import Match, Pyramid
@@ -621,7 +622,7 @@ def paper_overlap_score(pyr: Pyramid, m: Match, model: DripModel | None = None
     cv2.fillPoly(mask, [np.round(box - (ox, oy)).astype(np.int32)], 255)
     dx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
     dy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
-    sob = cv2.magnitude(dx, dy)[mask > 0]
+    sob = M.magnitude(dx, dy)[mask > 0]
     sharp = float(min(100.0, sob.std())) if sob.size else 0.0
     ent = entropy_bits(gray, mask)
     return PAPER_ALPHA * sharp / 100.0 + PAPER_BETA * ent, sharp, ent

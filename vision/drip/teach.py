@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from cellctl.errors import ImageError
+from vision.drip import match as M
 from vision.drip import sharpness as SH
 from vision.drip import tubes as TB
 from vision.drip.model import (GLOBAL_LOWER, GLOBAL_UPPER, INNER, LARGE_LOWER, LARGE_UPPER, LEVELS,
@@ -331,7 +332,7 @@ def _levels(can, part, cut, srange, lrange, small_c, rng) -> dict:
         gs = cv2.GaussianBlur(g, (0, 0), 1.0)
         dx = cv2.Sobel(gs, cv2.CV_32F, 1, 0, ksize=3)
         dy = cv2.Sobel(gs, cv2.CV_32F, 0, 1, ksize=3)
-        mag = cv2.magnitude(dx, dy)
+        mag = M.magnitude(dx, dy)
         bm = cv2.resize(body, (g.shape[1], g.shape[0]), interpolation=cv2.INTER_NEAREST)
         om = cv2.resize(outer, (g.shape[1], g.shape[0]), interpolation=cv2.INTER_NEAREST)
         lo = float(np.percentile(mag[bm > 0], 70 if lv == 0 else 45))
