@@ -63,6 +63,10 @@ THIN_TUBE_HW_PX = 6.0
 SHORT_TUBE_FRAC = 0.6
 #: tube evidence this close (arc length, px) to a traced tip or to the chamber is not used
 TIP_GUARD_PX = 12.0
+#: a tube lost short of its length at another part is assumed to go on beneath it
+ASSUME_LOST_TUBES = True
+#: where a part's own edges say one thing and the tube evidence the other, the edges decide
+EDGES_OVER_TUBES = True
 CHAMBER_LABELS = (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER)
 
 
@@ -190,6 +194,8 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
                 continue
             centre = cont[(i, id(tb))]
             if not hidden_in(j, centre):
+                if not ASSUME_LOST_TUBES:
+                    continue
                 # a tube traced to well short of its length that ends at another part goes
                 # on beneath it (its own cross-section is lost there): assume it straight on
                 length = _length(tb["centre"])
@@ -536,6 +542,9 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         if mj is not None:
             v_j += 1.0 if mj < diffused else 0.0
             v_i += 1.0 if mj >= sharp else 0.0
+        # the parts' own edges against their taught strength measure blur; a tube's
+        # normalised cross-section (and so a trace) hardly changes under a few px of blur
+        edges_say = (v_i > v_j) if EDGES_OVER_TUBES and (v_i > 0) != (v_j > 0) else None
         v_j += tube_vote if ti >= 2 else 0.0          # i's tube lies on j
         v_i += tube_vote if tj >= 2 else 0.0
         v_i += 0.5 if di else 0.0               # i's tube goes under j
@@ -558,7 +567,12 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
             verdict = v_i > v_j
             conf = min(1.0, 0.2 + 0.3 * abs(v_i - v_j))
         elif v_i > 0 or v_j > 0:
-            verdict, conf = (mi < mj, 0.2) if (ratio_decides or lean_ok) else ("both", 0.0)
+            if ratio_decides or lean_ok:
+                verdict, conf = mi < mj, 0.2
+            elif edges_say is not None:     # edges one way, the tubes the other: the edges
+                verdict, conf = edges_say, 0.2
+            else:
+                verdict, conf = "both", 0.0
         elif ratio_decides:
             verdict, conf = mi < mj, 0.3
         elif mi is None and mj is None and npx < 2 * min_cover_px:
