@@ -67,6 +67,8 @@ TIP_GUARD_PX = 12.0
 ASSUME_LOST_TUBES = True
 #: where a part's own edges say one thing and the tube evidence the other, the edges decide
 EDGES_OVER_TUBES = True
+#: another part's edges exclude a point only where they run roughly parallel to it
+CROSSINGS = True
 CHAMBER_LABELS = (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER)
 
 
@@ -277,9 +279,10 @@ class Footprint:
         self.near = cv2.dilate(self.full, np.ones((13,) * 2, np.uint8))   # 12 px
         self.edges = None
 
-    def add_edges(self, pts: np.ndarray, grow_px: int = 4) -> None:
+    def add_edges(self, pts: np.ndarray, grow_px: int = 4, dirs: np.ndarray | None = None) -> None:
         """Mark the part's own edge points (grown by ``grow_px``): another part's points
-        there measure this part's edges, not their own."""
+        there measure this part's edges, not their own.  With ``dirs`` (unit gradient
+        directions of ``pts``) also per orientation (:meth:`parallel`)."""
         h, w = self.full.shape
         e = np.zeros_like(self.full)
         xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
@@ -287,7 +290,36 @@ class Footprint:
         ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
         e[yi[ok], xi[ok]] = 255
         k = max(1, grow_px // 2)
-        self.edges = cv2.dilate(e, np.ones((2 * k + 1,) * 2, np.uint8))
+        ker = np.ones((2 * k + 1,) * 2, np.uint8)
+        self.edges = cv2.dilate(e, ker)
+        self.edge_bins = None
+        if dirs is not None:
+            b = _orientation_bin(dirs)
+            bins = np.zeros((N_ORIENT, h, w), np.uint8)
+            bins[b[ok], yi[ok], xi[ok]] = 255
+            self.edge_bins = np.stack([cv2.dilate(m, ker) for m in bins]) > 0
+
+    def parallel(self, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Points lying on this part's edges that run within ~45 deg of the point's own edge
+        (orientation bins b-1..b+1 of 30 deg): there the profile along the point's normal
+        would measure this part's edge.  An edge crossing at a steep angle adds no
+        derivative along the point's normal: the points on it stay measurable (where two
+        outlines cross, the upper one runs on sharp).  Falls back to :meth:`contains`
+        "edges" without orientations."""
+        if self.edge_bins is None:
+            return self.contains(pts, "edges")
+        h, w = self.full.shape
+        out = np.zeros(len(pts), bool)
+        if len(pts) == 0:
+            return out
+        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
+        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
+        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+        b = _orientation_bin(dirs[ok])
+        x, y = xi[ok], yi[ok]
+        eb = self.edge_bins
+        out[ok] = eb[b, y, x] | eb[(b + 1) % N_ORIENT, y, x] | eb[(b - 1) % N_ORIENT, y, x]
+        return out
 
     def contains(self, pts: np.ndarray, which: str = "inner") -> np.ndarray:
         mask = getattr(self, which)
@@ -300,6 +332,15 @@ class Footprint:
         ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
         out[ok] = mask[yi[ok], xi[ok]] > 0
         return out
+
+
+N_ORIENT = 6     # edge orientation bins (30 deg, modulo 180 deg)
+
+
+def _orientation_bin(dirs: np.ndarray) -> np.ndarray:
+    """(N,) int orientation bin of unit directions (N, 2), modulo 180 deg."""
+    th = np.mod(np.arctan2(dirs[:, 1], dirs[:, 0]), np.pi)
+    return np.minimum((th / (np.pi / N_ORIENT)).astype(np.int64), N_ORIENT - 1)
 
 
 def _shared_px(pa, pb) -> int:
@@ -410,12 +451,14 @@ def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
                   | {i for i, m in enumerate(matches) if m.extra.get("tubes")})
     fps = {k: Footprint(footprint_polys(model, matches[k]), inner_px=5) for k in near}
     for k in near:
-        fps[k].add_edges(_evidence_points(model, matches[k])[0])
+        ev_k = _evidence_points(model, matches[k])
+        fps[k].add_edges(ev_k[0], dirs=ev_k[1] if CROSSINGS else None)
     dives = trace_dives(model, matches, image, fps)
     if dives:
         for i, _, _ in dives:
             fps[i] = Footprint(footprint_polys(model, matches[i]), inner_px=5)
-            fps[i].add_edges(_evidence_points(model, matches[i])[0])
+            ev_i = _evidence_points(model, matches[i])
+            fps[i].add_edges(ev_i[0], dirs=ev_i[1] if CROSSINGS else None)
         polys = {k: footprint_polys(model, matches[k]) for k in near}
         for i, _, j in dives:
             a, b = min(i, j), max(i, j)
@@ -487,7 +530,7 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         """i's template points and wide tube walls inside j's footprint: their edge
         strength relative to the teach (None when fewer than ``need`` are measurable)."""
         pts, dirs, ref, _ = ev[i]
-        sel = fps[j].contains(pts, where) & (ref > 0) & ~fps[j].contains(pts, "edges")
+        sel = fps[j].contains(pts, where) & (ref > 0) & ~fps[j].parallel(pts, dirs)
         if thin[j] is not None:
             sel &= ~thin[j].contains(pts, "outer")
         if sel.sum() < need:
