@@ -170,3 +170,23 @@ def test_pyramid_levels_have_the_expected_sizes():
     img = np.zeros((1944, 2592, 3), np.uint8)
     pyr = Pyramid(img, (0.299, 0.587, 0.114))
     assert pyr.g1.shape == (972, 1296) and pyr.g2.shape == (486, 648) and pyr.g3.shape == (243, 324)
+
+
+def test_another_parts_edge_excludes_only_points_running_along_it():
+    from vision.drip.judge import Footprint
+    # a part whose footprint is a box with one horizontal wall along y = 100 (its edge
+    # direction points along +y)
+    box = np.array([[50, 60], [250, 60], [250, 140], [50, 140]], np.float32)
+    fp = Footprint([box])
+    wall = np.stack([np.arange(60.0, 240.0, 2.0), np.full(90, 100.0)], 1)
+    fp.add_edges(wall, dirs=np.tile([[0.0, 1.0]], (len(wall), 1)))
+    at = np.array([[150.0, 100.0], [150.0, 101.0], [150.0, 100.0], [150.0, 100.0]])
+    along = np.array([[0.0, 1.0], [0.0, -1.0], [0.26, 0.97], [1.0, 0.0]])
+    # parallel (either polarity, 15 deg off) is excluded; a crossing edge is measured
+    assert fp.parallel(at, along).tolist() == [True, True, True, False]
+    # far from the wall nothing is excluded, whatever the direction
+    assert not fp.parallel(np.array([[150.0, 125.0]]), np.array([[0.0, 1.0]]))[0]
+    # without orientations every point near the wall is excluded (the first release)
+    fp2 = Footprint([box])
+    fp2.add_edges(wall)
+    assert fp2.parallel(at, along).all()

@@ -90,3 +90,28 @@ def test_part_cut_by_the_frame_edge_is_not_judged_covered(model):
     p = res.parts[0]
     assert math.hypot(p.x - t["x"], p.y - t["y"]) < 2.0
     assert p.layer == "upper"
+
+
+def test_gradient_magnitude_gives_the_same_bits_on_every_call():
+    # cv2.magnitude on OpenCV's IPP path differed in the last bit between calls, which
+    # moved judge_drip's answers between runs of one image
+    rng = np.random.default_rng(7)
+    dx = rng.normal(0, 40, (97, 131)).astype(np.float32)
+    dy = rng.normal(0, 40, (97, 131)).astype(np.float32)
+    first = M.magnitude(dx, dy)
+    assert first.dtype == np.float32 and first.shape == dx.shape
+    for _ in range(4):
+        assert M.magnitude(dx, dy).tobytes() == first.tobytes()
+    exact = np.hypot(dx.astype(np.float64), dy.astype(np.float64))
+    np.testing.assert_allclose(first, exact, rtol=3e-7)
+
+
+def test_judging_one_image_twice_gives_identical_answers(model):
+    sc = DripScene(parts=[DripPartSpec(1000, 900, 10), DripPartSpec(1080, 1010, 80, z=1),
+                          DripPartSpec(1700, 600, -40)], lighting="medium", seed=5)
+    img = render_drip_scene(sc)
+    runs = [judge_drip(model, img) for _ in range(3)]
+    keys = [[(p.x, p.y, p.angle_deg, p.layer, p.score, p.overlap_score, p.scrap, p.reason)
+             for p in r.parts] for r in runs]
+    assert len(keys[0]) == 3
+    assert keys[1] == keys[0] and keys[2] == keys[0]
