@@ -173,7 +173,7 @@ def test_pyramid_levels_have_the_expected_sizes():
 
 
 def test_another_parts_edge_excludes_only_points_running_along_it():
-    from vision.drip.judge import Footprint
+    from vision.drip.footprint import Footprint
     # a part whose footprint is a box with one horizontal wall along y = 100 (its edge
     # direction points along +y)
     box = np.array([[50, 60], [250, 60], [250, 140], [50, 140]], np.float32)

@@ -44,6 +44,7 @@ import numpy as np
 from vision.drip import match as M
 from vision.drip import sharpness as SH
 from vision.drip import tubes as TB
+from vision.drip.footprint import Footprint, bounds, footprint_polys, shared_px, tubes_key
 from vision.drip.locate import Match, Pyramid
 from vision.drip.model import LARGE_LOWER, LARGE_UPPER, SMALL_LOWER, SMALL_UPPER, DripModel
 from vision.drip.refine import step4_rect, template_points
@@ -65,6 +66,8 @@ SHORT_TUBE_FRAC = 0.6
 TIP_GUARD_PX = 12.0
 #: a tube lost short of its length at another part is assumed to go on beneath it
 ASSUME_LOST_TUBES = True
+ASSUME_MIN_FREE = 0
+ASSUME_MAX_SPREAD = None
 #: where a part's own edges say one thing and the tube evidence the other, the edges decide
 EDGES_OVER_TUBES = True
 #: another part's edges exclude a point only where they run roughly parallel to it
@@ -72,7 +75,7 @@ CROSSINGS = True
 CHAMBER_LABELS = (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER)
 
 
-# -- footprints ----------------------------------------------------------------------
+# -- tubes traced near other parts (footprints: vision/drip/footprint.py) ----------
 def _reach(model: DripModel) -> float:
     """How far beyond the body a tube may reach (px)."""
     lens = [t["length_px"] for t in model.tubes if t is not None]
@@ -190,13 +193,15 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
             mad = float(np.median(np.abs(np.subtract(free, typical))))
             short = (typical - max(6.0 / t["length_px"], 2.5 * mad)) * t["length_px"]
         else:
-            typical, short = 1.0, SHORT_TUBE_FRAC * t["length_px"]
+            typical, mad, short = 1.0, 0.0, SHORT_TUBE_FRAC * t["length_px"]
         for i, j, tb, head in cand:
             if tb.get("under") is not None:
                 continue
             centre = cont[(i, id(tb))]
             if not hidden_in(j, centre):
-                if not ASSUME_LOST_TUBES:
+                if not ASSUME_LOST_TUBES or len(free) < ASSUME_MIN_FREE or (
+                        ASSUME_MAX_SPREAD is not None and len(free) >= 3
+                        and mad > ASSUME_MAX_SPREAD * typical):
                     continue
                 # a tube traced to well short of its length that ends at another part goes
                 # on beneath it (its own cross-section is lost there): assume it straight on
@@ -217,148 +222,12 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
     return out
 
 
-def _tubes_key(m: Match) -> tuple:
-    """What a match's tube-derived caches depend on: which tubes are traced and hidden."""
-    return tuple((id(t), len(t["centre"]), len(t.get("hidden", ()))) if t is not None else None
-                 for t in m.extra.get("tubes", ()))
-
-
-def footprint_polys(model: DripModel, m: Match, thin_px: float | None = None) -> list[np.ndarray]:
-    """The part's outline pieces in image px: the body on both sides of the neck and the
-    traced tubes (when traced).  With ``thin_px``, only the tubes narrower than that.
-    Cached in the match until its tubes change."""
-    key = _tubes_key(m)
-    cache = m.extra.setdefault("_fp_cache", {})
-    hit = cache.get(thin_px)
-    if hit is not None and hit[0] == key:
-        return hit[1]
-    polys = _footprint_polys(model, m, thin_px)
-    cache[thin_px] = (key, polys)
-    return polys
-
-
-def _footprint_polys(model: DripModel, m: Match, thin_px: float | None) -> list[np.ndarray]:
-    polys = [] if thin_px is not None else list(m.extra["body"])
-    for t in m.extra.get("tubes", ()):
-        if t is not None and len(t["centre"]) >= 2 and (thin_px is None or t["hw"] < thin_px):
-            polys.append(TB.tube_polygon(t["centre"], t["hw"] + 1.0))
-        if thin_px is None and t is not None and "hidden" in t:
-            polys.append(TB.tube_polygon(t["hidden"], t["hw"] + 1.0))
-    return polys
-
-
-def _bounds(polys):
-    allp = np.concatenate(polys, 0)
-    return allp.min(0), allp.max(0)
-
-
-def _mask(polys, x0: int, y0: int, w: int, h: int) -> np.ndarray:
-    mask = np.zeros((h, w), np.uint8)
-    cv2.fillPoly(mask, [np.round((p - (x0, y0)) * 4).astype(np.int32) for p in polys], 255,
-                 shift=2)
-    return mask
-
-
-class Footprint:
-    """A part's footprint rasterised at 1/2 resolution on its bounding box, with the same
-    footprint shrunk by ``inner_px`` and grown by ``outer_px`` (full-res px; fast
-    rectangular kernels)."""
-
-    def __init__(self, polys, inner_px: int = 3, outer_px: int = 8):
-        lo, hi = _bounds(polys)
-        m = max(outer_px, 12) + 4
-        self.x0, self.y0 = int(np.floor(lo[0])) - m, int(np.floor(lo[1])) - m
-        w = (int(np.ceil(hi[0])) + m - self.x0) // 2 + 1
-        h = (int(np.ceil(hi[1])) + m - self.y0) // 2 + 1
-        self.full = np.zeros((h, w), np.uint8)
-        cv2.fillPoly(self.full, [np.round((p - (self.x0, self.y0)) * 2).astype(np.int32)
-                                 for p in polys], 255, shift=2)
-        ki, ko = max(1, inner_px // 2), max(1, outer_px // 2)
-        self.inner = cv2.erode(self.full, np.ones((2 * ki + 1,) * 2, np.uint8))
-        self.outer = cv2.dilate(self.full, np.ones((2 * ko + 1,) * 2, np.uint8))
-        self.near = cv2.dilate(self.full, np.ones((13,) * 2, np.uint8))   # 12 px
-        self.edges = None
-
-    def add_edges(self, pts: np.ndarray, grow_px: int = 4, dirs: np.ndarray | None = None) -> None:
-        """Mark the part's own edge points (grown by ``grow_px``): another part's points
-        there measure this part's edges, not their own.  With ``dirs`` (unit gradient
-        directions of ``pts``) also per orientation (:meth:`parallel`)."""
-        h, w = self.full.shape
-        e = np.zeros_like(self.full)
-        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
-        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-        e[yi[ok], xi[ok]] = 255
-        k = max(1, grow_px // 2)
-        ker = np.ones((2 * k + 1,) * 2, np.uint8)
-        self.edges = cv2.dilate(e, ker)
-        self.edge_bins = None
-        if dirs is not None:
-            b = _orientation_bin(dirs)
-            bins = np.zeros((N_ORIENT, h, w), np.uint8)
-            bins[b[ok], yi[ok], xi[ok]] = 255
-            self.edge_bins = np.stack([cv2.dilate(m, ker) for m in bins]) > 0
-
-    def parallel(self, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-        """Points lying on this part's edges that run within ~45 deg of the point's own edge
-        (orientation bins b-1..b+1 of 30 deg): there the profile along the point's normal
-        would measure this part's edge.  An edge crossing at a steep angle adds no
-        derivative along the point's normal: the points on it stay measurable (where two
-        outlines cross, the upper one runs on sharp).  Falls back to :meth:`contains`
-        "edges" without orientations."""
-        if self.edge_bins is None:
-            return self.contains(pts, "edges")
-        h, w = self.full.shape
-        out = np.zeros(len(pts), bool)
-        if len(pts) == 0:
-            return out
-        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
-        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-        b = _orientation_bin(dirs[ok])
-        x, y = xi[ok], yi[ok]
-        eb = self.edge_bins
-        out[ok] = eb[b, y, x] | eb[(b + 1) % N_ORIENT, y, x] | eb[(b - 1) % N_ORIENT, y, x]
-        return out
-
-    def contains(self, pts: np.ndarray, which: str = "inner") -> np.ndarray:
-        mask = getattr(self, which)
-        h, w = mask.shape
-        out = np.zeros(len(pts), bool)
-        if len(pts) == 0:
-            return out
-        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
-        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-        out[ok] = mask[yi[ok], xi[ok]] > 0
-        return out
-
-
-N_ORIENT = 6     # edge orientation bins (30 deg, modulo 180 deg)
-
-
-def _orientation_bin(dirs: np.ndarray) -> np.ndarray:
-    """(N,) int orientation bin of unit directions (N, 2), modulo 180 deg."""
-    th = np.mod(np.arctan2(dirs[:, 1], dirs[:, 0]), np.pi)
-    return np.minimum((th / (np.pi / N_ORIENT)).astype(np.int64), N_ORIENT - 1)
-
-
-def _shared_px(pa, pb) -> int:
-    (la, ha), (lb, hb) = _bounds(pa), _bounds(pb)
-    lo, hi = np.maximum(la, lb), np.minimum(ha, hb)
-    if np.any(hi <= lo):
-        return 0
-    x0, y0 = int(lo[0]), int(lo[1])
-    w, h = int(hi[0] - x0) + 2, int(hi[1] - y0) + 2
-    return int(cv2.countNonZero(cv2.bitwise_and(_mask(pa, x0, y0, w, h), _mask(pb, x0, y0, w, h))))
-
-
 def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
                        min_px: int = 1) -> list[tuple[int, int, int]]:
     """Pairs (i, j, shared px) whose footprints intersect.  Tubes are traced only for
     parts whose bodies come within a tube's reach of another's."""
     reach = _reach(model)
-    boxes = [_bounds(m.extra["body"]) for m in matches]
+    boxes = [bounds(m.extra["body"]) for m in matches]
     near = []
     for i in range(len(matches)):
         for j in range(i + 1, len(matches)):
@@ -380,7 +249,7 @@ def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray
     polys = [footprint_polys(model, m) for m in matches]
     out = []
     for i, j in near:
-        n = _shared_px(polys[i], polys[j])
+        n = shared_px(polys[i], polys[j])
         if n >= min_px:
             out.append((i, j, n))
     return out
@@ -390,7 +259,7 @@ def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray
 def _evidence_points(model: DripModel, m: Match):
     """(pts, dirs, taught strength, is chamber) of a part: template points at the fitted
     poses and the traced tubes' walls (cached in the match until its tubes change)."""
-    key = _tubes_key(m)
+    key = tubes_key(m)
     hit = m.extra.get("_ev_cache")
     if hit is not None and hit[0] == key:
         return hit[1]
@@ -462,7 +331,7 @@ def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
         polys = {k: footprint_polys(model, matches[k]) for k in near}
         for i, _, j in dives:
             a, b = min(i, j), max(i, j)
-            npx = _shared_px(polys[a], polys[b])
+            npx = shared_px(polys[a], polys[b])
             touching = [t for t in touching if (t[0], t[1]) != (a, b)] + [(a, b, max(npx, min_cover_px))]
     pairs = [p for p in touching if p[2] >= min_cover_px]
     return pairs, touching, fps, dives
