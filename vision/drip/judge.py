@@ -66,8 +66,6 @@ SHORT_TUBE_FRAC = 0.6
 TIP_GUARD_PX = 12.0
 #: a tube lost short of its length at another part is assumed to go on beneath it
 ASSUME_LOST_TUBES = True
-ASSUME_MIN_FREE = 0
-ASSUME_MAX_SPREAD = None
 #: where a part's own edges say one thing and the tube evidence the other, the edges decide
 EDGES_OVER_TUBES = True
 #: another part's edges exclude a point only where they run roughly parallel to it
@@ -193,15 +191,13 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
             mad = float(np.median(np.abs(np.subtract(free, typical))))
             short = (typical - max(6.0 / t["length_px"], 2.5 * mad)) * t["length_px"]
         else:
-            typical, mad, short = 1.0, 0.0, SHORT_TUBE_FRAC * t["length_px"]
+            typical, short = 1.0, SHORT_TUBE_FRAC * t["length_px"]
         for i, j, tb, head in cand:
             if tb.get("under") is not None:
                 continue
             centre = cont[(i, id(tb))]
             if not hidden_in(j, centre):
-                if not ASSUME_LOST_TUBES or len(free) < ASSUME_MIN_FREE or (
-                        ASSUME_MAX_SPREAD is not None and len(free) >= 3
-                        and mad > ASSUME_MAX_SPREAD * typical):
+                if not ASSUME_LOST_TUBES:
                     continue
                 # a tube traced to well short of its length that ends at another part goes
                 # on beneath it (its own cross-section is lost there): assume it straight on
