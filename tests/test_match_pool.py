@@ -80,6 +80,7 @@ def test_a_hung_worker_is_a_vision_error_after_the_job_timeout_and_is_killed(tau
             pool.find_corners(taught, img, **KW)
         hung.join(timeout=5.0)
         assert not hung.is_alive()
+        pool.job_timeout_s = 60.0       # the fresh worker's first answer, under any load
         ms, _ = pool.find_corners(taught, img, **KW)
         assert ms and abs(ms[0].x - 505.0) < 0.3
     finally:
