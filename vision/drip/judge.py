@@ -41,8 +41,10 @@ import math
 import cv2
 import numpy as np
 
+from vision.drip import match as M
 from vision.drip import sharpness as SH
 from vision.drip import tubes as TB
+from vision.drip.footprint import Footprint, bounds, footprint_polys, shared_px, tubes_key
 from vision.drip.locate import Match, Pyramid
 from vision.drip.model import LARGE_LOWER, LARGE_UPPER, SMALL_LOWER, SMALL_UPPER, DripModel
 from vision.drip.refine import step4_rect, template_points
@@ -62,10 +64,16 @@ THIN_TUBE_HW_PX = 6.0
 SHORT_TUBE_FRAC = 0.6
 #: tube evidence this close (arc length, px) to a traced tip or to the chamber is not used
 TIP_GUARD_PX = 12.0
+#: a tube lost short of its length at another part is assumed to go on beneath it
+ASSUME_LOST_TUBES = True
+#: where a part's own edges say one thing and the tube evidence the other, the edges decide
+EDGES_OVER_TUBES = True
+#: another part's edges exclude a point only where they run roughly parallel to it
+CROSSINGS = True
 CHAMBER_LABELS = (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER)
 
 
-# -- footprints ----------------------------------------------------------------------
+# -- tubes traced near other parts (footprints: vision/drip/footprint.py) ----------
 def _reach(model: DripModel) -> float:
     """How far beyond the body a tube may reach (px)."""
     lens = [t["length_px"] for t in model.tubes if t is not None]
@@ -189,6 +197,8 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
                 continue
             centre = cont[(i, id(tb))]
             if not hidden_in(j, centre):
+                if not ASSUME_LOST_TUBES:
+                    continue
                 # a tube traced to well short of its length that ends at another part goes
                 # on beneath it (its own cross-section is lost there): assume it straight on
                 length = _length(tb["centre"])
@@ -208,109 +218,12 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
     return out
 
 
-def _tubes_key(m: Match) -> tuple:
-    """What a match's tube-derived caches depend on: which tubes are traced and hidden."""
-    return tuple((id(t), len(t["centre"]), len(t.get("hidden", ()))) if t is not None else None
-                 for t in m.extra.get("tubes", ()))
-
-
-def footprint_polys(model: DripModel, m: Match, thin_px: float | None = None) -> list[np.ndarray]:
-    """The part's outline pieces in image px: the body on both sides of the neck and the
-    traced tubes (when traced).  With ``thin_px``, only the tubes narrower than that.
-    Cached in the match until its tubes change."""
-    key = _tubes_key(m)
-    cache = m.extra.setdefault("_fp_cache", {})
-    hit = cache.get(thin_px)
-    if hit is not None and hit[0] == key:
-        return hit[1]
-    polys = _footprint_polys(model, m, thin_px)
-    cache[thin_px] = (key, polys)
-    return polys
-
-
-def _footprint_polys(model: DripModel, m: Match, thin_px: float | None) -> list[np.ndarray]:
-    polys = [] if thin_px is not None else list(m.extra["body"])
-    for t in m.extra.get("tubes", ()):
-        if t is not None and len(t["centre"]) >= 2 and (thin_px is None or t["hw"] < thin_px):
-            polys.append(TB.tube_polygon(t["centre"], t["hw"] + 1.0))
-        if thin_px is None and t is not None and "hidden" in t:
-            polys.append(TB.tube_polygon(t["hidden"], t["hw"] + 1.0))
-    return polys
-
-
-def _bounds(polys):
-    allp = np.concatenate(polys, 0)
-    return allp.min(0), allp.max(0)
-
-
-def _mask(polys, x0: int, y0: int, w: int, h: int) -> np.ndarray:
-    mask = np.zeros((h, w), np.uint8)
-    cv2.fillPoly(mask, [np.round((p - (x0, y0)) * 4).astype(np.int32) for p in polys], 255,
-                 shift=2)
-    return mask
-
-
-class Footprint:
-    """A part's footprint rasterised at 1/2 resolution on its bounding box, with the same
-    footprint shrunk by ``inner_px`` and grown by ``outer_px`` (full-res px; fast
-    rectangular kernels)."""
-
-    def __init__(self, polys, inner_px: int = 3, outer_px: int = 8):
-        lo, hi = _bounds(polys)
-        m = max(outer_px, 12) + 4
-        self.x0, self.y0 = int(np.floor(lo[0])) - m, int(np.floor(lo[1])) - m
-        w = (int(np.ceil(hi[0])) + m - self.x0) // 2 + 1
-        h = (int(np.ceil(hi[1])) + m - self.y0) // 2 + 1
-        self.full = np.zeros((h, w), np.uint8)
-        cv2.fillPoly(self.full, [np.round((p - (self.x0, self.y0)) * 2).astype(np.int32)
-                                 for p in polys], 255, shift=2)
-        ki, ko = max(1, inner_px // 2), max(1, outer_px // 2)
-        self.inner = cv2.erode(self.full, np.ones((2 * ki + 1,) * 2, np.uint8))
-        self.outer = cv2.dilate(self.full, np.ones((2 * ko + 1,) * 2, np.uint8))
-        self.near = cv2.dilate(self.full, np.ones((13,) * 2, np.uint8))   # 12 px
-        self.edges = None
-
-    def add_edges(self, pts: np.ndarray, grow_px: int = 4) -> None:
-        """Mark the part's own edge points (grown by ``grow_px``): another part's points
-        there measure this part's edges, not their own."""
-        h, w = self.full.shape
-        e = np.zeros_like(self.full)
-        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
-        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-        e[yi[ok], xi[ok]] = 255
-        k = max(1, grow_px // 2)
-        self.edges = cv2.dilate(e, np.ones((2 * k + 1,) * 2, np.uint8))
-
-    def contains(self, pts: np.ndarray, which: str = "inner") -> np.ndarray:
-        mask = getattr(self, which)
-        h, w = mask.shape
-        out = np.zeros(len(pts), bool)
-        if len(pts) == 0:
-            return out
-        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
-        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
-        out[ok] = mask[yi[ok], xi[ok]] > 0
-        return out
-
-
-def _shared_px(pa, pb) -> int:
-    (la, ha), (lb, hb) = _bounds(pa), _bounds(pb)
-    lo, hi = np.maximum(la, lb), np.minimum(ha, hb)
-    if np.any(hi <= lo):
-        return 0
-    x0, y0 = int(lo[0]), int(lo[1])
-    w, h = int(hi[0] - x0) + 2, int(hi[1] - y0) + 2
-    return int(cv2.countNonZero(cv2.bitwise_and(_mask(pa, x0, y0, w, h), _mask(pb, x0, y0, w, h))))
-
-
 def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
                        min_px: int = 1) -> list[tuple[int, int, int]]:
     """Pairs (i, j, shared px) whose footprints intersect.  Tubes are traced only for
     parts whose bodies come within a tube's reach of another's."""
     reach = _reach(model)
-    boxes = [_bounds(m.extra["body"]) for m in matches]
+    boxes = [bounds(m.extra["body"]) for m in matches]
     near = []
     for i in range(len(matches)):
         for j in range(i + 1, len(matches)):
@@ -332,7 +245,7 @@ def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray
     polys = [footprint_polys(model, m) for m in matches]
     out = []
     for i, j in near:
-        n = _shared_px(polys[i], polys[j])
+        n = shared_px(polys[i], polys[j])
         if n >= min_px:
             out.append((i, j, n))
     return out
@@ -342,7 +255,7 @@ def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray
 def _evidence_points(model: DripModel, m: Match):
     """(pts, dirs, taught strength, is chamber) of a part: template points at the fitted
     poses and the traced tubes' walls (cached in the match until its tubes change)."""
-    key = _tubes_key(m)
+    key = tubes_key(m)
     hit = m.extra.get("_ev_cache")
     if hit is not None and hit[0] == key:
         return hit[1]
@@ -403,16 +316,18 @@ def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
                   | {i for i, m in enumerate(matches) if m.extra.get("tubes")})
     fps = {k: Footprint(footprint_polys(model, matches[k]), inner_px=5) for k in near}
     for k in near:
-        fps[k].add_edges(_evidence_points(model, matches[k])[0])
+        ev_k = _evidence_points(model, matches[k])
+        fps[k].add_edges(ev_k[0], dirs=ev_k[1] if CROSSINGS else None)
     dives = trace_dives(model, matches, image, fps)
     if dives:
         for i, _, _ in dives:
             fps[i] = Footprint(footprint_polys(model, matches[i]), inner_px=5)
-            fps[i].add_edges(_evidence_points(model, matches[i])[0])
+            ev_i = _evidence_points(model, matches[i])
+            fps[i].add_edges(ev_i[0], dirs=ev_i[1] if CROSSINGS else None)
         polys = {k: footprint_polys(model, matches[k]) for k in near}
         for i, _, j in dives:
             a, b = min(i, j), max(i, j)
-            npx = _shared_px(polys[a], polys[b])
+            npx = shared_px(polys[a], polys[b])
             touching = [t for t in touching if (t[0], t[1]) != (a, b)] + [(a, b, max(npx, min_cover_px))]
     pairs = [p for p in touching if p[2] >= min_cover_px]
     return pairs, touching, fps, dives
@@ -480,7 +395,7 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         """i's template points and wide tube walls inside j's footprint: their edge
         strength relative to the teach (None when fewer than ``need`` are measurable)."""
         pts, dirs, ref, _ = ev[i]
-        sel = fps[j].contains(pts, where) & (ref > 0) & ~fps[j].contains(pts, "edges")
+        sel = fps[j].contains(pts, where) & (ref > 0) & ~fps[j].parallel(pts, dirs)
         if thin[j] is not None:
             sel &= ~thin[j].contains(pts, "outer")
         if sel.sum() < need:
@@ -535,6 +450,9 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         if mj is not None:
             v_j += 1.0 if mj < diffused else 0.0
             v_i += 1.0 if mj >= sharp else 0.0
+        # the parts' own edges against their taught strength measure blur; a tube's
+        # normalised cross-section (and so a trace) hardly changes under a few px of blur
+        edges_say = (v_i > v_j) if EDGES_OVER_TUBES and (v_i > 0) != (v_j > 0) else None
         v_j += tube_vote if ti >= 2 else 0.0          # i's tube lies on j
         v_i += tube_vote if tj >= 2 else 0.0
         v_i += 0.5 if di else 0.0               # i's tube goes under j
@@ -557,7 +475,12 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
             verdict = v_i > v_j
             conf = min(1.0, 0.2 + 0.3 * abs(v_i - v_j))
         elif v_i > 0 or v_j > 0:
-            verdict, conf = (mi < mj, 0.2) if (ratio_decides or lean_ok) else ("both", 0.0)
+            if ratio_decides or lean_ok:
+                verdict, conf = mi < mj, 0.2
+            elif edges_say is not None:     # edges one way, the tubes the other: the edges
+                verdict, conf = edges_say, 0.2
+            else:
+                verdict, conf = "both", 0.0
         elif ratio_decides:
             verdict, conf = mi < mj, 0.3
         elif mi is None and mj is None and npx < 2 * min_cover_px:
@@ -621,7 +544,7 @@ def paper_overlap_score(pyr: Pyramid, m: Match, model: DripModel | None = None
     cv2.fillPoly(mask, [np.round(box - (ox, oy)).astype(np.int32)], 255)
     dx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
     dy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
-    sob = cv2.magnitude(dx, dy)[mask > 0]
+    sob = M.magnitude(dx, dy)[mask > 0]
     sharp = float(min(100.0, sob.std())) if sob.size else 0.0
     ent = entropy_bits(gray, mask)
     return PAPER_ALPHA * sharp / 100.0 + PAPER_BETA * ent, sharp, ent
