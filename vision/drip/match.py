@@ -346,27 +346,34 @@ def hough_votes(edge_xy, edge_bin, table, fg):
     if F == 0 or len(edge_xy) == 0:
         return np.zeros((F, T), np.float32), fg_idx
     # cell index of every origin, on a frame padded by the template's reach so no
-    # vote needs a bounds check; -1 = no cell.  Cells are laid out (F, T).
+    # vote needs a bounds check; positions off the foreground point at a dump row F
+    # (counted and dropped: cheaper than masking every vote).  Cells are laid out
+    # (F + 1, T); int32 indices (half the memory traffic of int64; a count does not
+    # depend on the order of its votes, so the accumulator is the same to the bit).
     R = table["reach"]
     W = w + 2 * R
-    lut = np.full((h + 2 * R) * W, -1, np.int64)
+    idt = np.int32 if max((h + 2 * R) * W, (F + 1) * T) < 2 ** 31 - 1 else np.int64
+    lut = np.full((h + 2 * R) * W, F * T, idt)
     ys, xs = np.divmod(fg_idx, w)
-    lut[(ys + R) * W + xs + R] = np.arange(F, dtype=np.int64) * T
-    base = (edge_xy[:, 1].astype(np.int64) + R) * W + edge_xy[:, 0] + R
+    lut[(ys + R) * W + xs + R] = np.arange(0, F * T, T, dtype=idt)
+    base = (edge_xy[:, 1].astype(idt) + R) * W + (edge_xy[:, 0].astype(idt) + R)
     order = np.argsort(edge_bin, kind="stable")
     counts = np.bincount(edge_bin, minlength=N_BINS)
     starts = np.r_[0, np.cumsum(counts)]
+    offs = table.get(("off", W, idt))     # per bin, the offsets in the padded frame
+    if offs is None:
+        offs = table[("off", W, idt)] = [
+            table["dy"][B].astype(idt) * W + table["dx"][B].astype(idt) for B in range(N_BINS)]
     parts = []
     for B in range(N_BINS):
         if counts[B] == 0 or len(table["t"][B]) == 0:
             continue
-        off = table["dy"][B].astype(np.int64) * W + table["dx"][B]
-        cell = lut[base[order[starts[B]:starts[B + 1]], None] - off[None, :]]
-        good = cell >= 0
-        parts.append((cell + table["t"][B][None, :])[good])
+        cell = lut[base[order[starts[B]:starts[B + 1]], None] - offs[B][None, :]]
+        cell += table["t"][B].astype(idt, copy=False)[None, :]
+        parts.append(cell.ravel())
     if not parts:
         return np.zeros((F, T), np.float32), fg_idx
-    acc = np.bincount(np.concatenate(parts), minlength=T * F).astype(np.float32)
+    acc = np.bincount(np.concatenate(parts), minlength=(F + 1) * T)[:F * T].astype(np.float32)
     return acc.reshape(F, T), fg_idx
 
 
