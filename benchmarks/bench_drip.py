@@ -202,9 +202,9 @@ def family_lighting(n_per_light: int, seed: int, log=print):
     return recs
 
 
-def teach_design(rng: np.random.Generator, design):
-    """One straight-ish part of ``design`` alone, at a random angle under medium light,
-    taught from its truth (what an operator clicks): (model, teach scene)."""
+def design_teach_scene(rng: np.random.Generator, design):
+    """One straight-ish part of ``design`` alone, at a random angle under medium light:
+    (teach scene, its part's truth: what an operator clicks)."""
     angle = float(rng.uniform(-180, 180))
     ts = teach_scene(angle, design=design, **{k: v for k, v in random_lighting(
         rng, "medium").items() if k != "lighting"})
@@ -212,7 +212,12 @@ def teach_design(rng: np.random.Generator, design):
     random_part_shape(rng, design, spec)
     spec.bend_deg = float(rng.uniform(-1, 1))
     spec.scale = 1.0
-    t = truth(ts)[0]
+    return ts, truth(ts)[0]
+
+
+def teach_design(rng: np.random.Generator, design):
+    """:func:`design_teach_scene` taught from its truth: (model, teach scene)."""
+    ts, t = design_teach_scene(rng, design)
     return teach_drip(render_drip_scene(ts), (t["x"], t["y"]), t["angle_deg"]), ts
 
 

@@ -27,12 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.bench_drip import LIGHTS, load_validation, read_image
+from benchmarks.bench_drip import LIGHTS, design_teach_scene, load_validation, read_image
 from mocks.drip_heldout import (heldout_scene, heldout_teach_scene, heldout_truth,
                                 random_heldout_design, render_heldout)
-from mocks.drip_part import random_design, random_part_shape
-from mocks.drip_scene import (family_scene, random_drip_scene, random_lighting,
-                              render_drip_scene, teach_scene, truth)
+from mocks.drip_part import random_design
+from mocks.drip_scene import family_scene, random_drip_scene, render_drip_scene, teach_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -49,14 +48,7 @@ def scenes(validation_dir: Path | None):
     rng = np.random.default_rng(12)
     for k in range(4):
         design = random_design(rng)
-        angle = float(rng.uniform(-180, 180))
-        tsd = teach_scene(angle, design=design, **{a: v for a, v in random_lighting(
-            rng, "medium").items() if a != "lighting"})
-        spec = tsd.parts[0]
-        random_part_shape(rng, design, spec)
-        spec.bend_deg = float(rng.uniform(-1, 1))
-        spec.scale = 1.0
-        t = truth(tsd)[0]
+        tsd, t = design_teach_scene(rng, design)
         teaches[f"random{k}"] = (render_drip_scene(tsd), (t["x"], t["y"]), t["angle_deg"])
         for s in range(3):
             out.append(("random", f"random{k}",

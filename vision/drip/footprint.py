@@ -109,28 +109,30 @@ class Footprint:
         "edges" without orientations."""
         if self.edge_bins is None:
             return self.contains(pts, "edges")
-        h, w = self.full.shape
         out = np.zeros(len(pts), bool)
         if len(pts) == 0:
             return out
-        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
-        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+        xi, yi, ok = self._cells(pts, self.full.shape)
         b = orientation_bin(dirs[ok])
         x, y = xi[ok], yi[ok]
         eb = self.edge_bins
         out[ok] = eb[b, y, x] | eb[(b + 1) % N_ORIENT, y, x] | eb[(b - 1) % N_ORIENT, y, x]
         return out
 
+    def _cells(self, pts: np.ndarray, shape) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Half-resolution mask cells of full-resolution points (x right, y down): column,
+        row and whether the cell lies inside a mask of ``shape``."""
+        h, w = shape
+        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
+        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
+        return xi, yi, (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+
     def contains(self, pts: np.ndarray, which: str = "inner") -> np.ndarray:
         mask = getattr(self, which)
-        h, w = mask.shape
         out = np.zeros(len(pts), bool)
         if len(pts) == 0:
             return out
-        xi = np.rint((pts[:, 0] - self.x0) * 0.5).astype(np.int64)
-        yi = np.rint((pts[:, 1] - self.y0) * 0.5).astype(np.int64)
-        ok = (xi >= 0) & (xi < w) & (yi >= 0) & (yi < h)
+        xi, yi, ok = self._cells(pts, mask.shape)
         out[ok] = mask[yi[ok], xi[ok]] > 0
         return out
 
