@@ -21,7 +21,8 @@ import math
 import cv2
 import numpy as np
 
-from vision.corner.image import gradients, magnitude
+from vision.corner.image import gradients
+from vision.gradient import magnitude
 
 LEVEL = 2                 # pyramid level of the extension check (4 px per pixel)
 SEG_PX = 24.0             # segment length along an arm

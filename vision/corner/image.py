@@ -80,27 +80,3 @@ def gradients(gray_f32: np.ndarray, smooth_sigma: float) -> tuple[np.ndarray, np
     gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
     return gx, gy
 
-
-def magnitude(gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
-    """Gradient magnitude ``sqrt(gx**2 + gy**2)``, float32, bit-identical from call to call.
-
-    Parameters
-    ----------
-    gx, gy : ndarray of shape (H, W), float32
-        Gradients along +x (right) and +y (down).
-
-    Returns
-    -------
-    ndarray of shape (H, W), float32
-
-    Notes
-    -----
-    ``cv2.magnitude`` on OpenCV's IPP path returns different last bits on repeated calls
-    with the same input (measured: 14 of 30 calls on one 2592x1944 pair), which moved
-    find-corner's answers between runs.  numpy's elementwise multiply, add and sqrt are
-    correctly rounded IEEE operations: the same input gives the same bits on every call,
-    and it is as fast (about 11 ms against 29 ms for 2592x1944 here).
-    """
-    m = np.multiply(gx, gx, dtype=np.float32)
-    m += gy * gy
-    return np.sqrt(m, out=m)

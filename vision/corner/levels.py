@@ -25,7 +25,8 @@ import math
 import cv2
 import numpy as np
 
-from vision.corner.image import gradients, magnitude
+from vision.corner.image import gradients
+from vision.gradient import magnitude
 
 SUBPIX_RANGE = 3.0  # px searched along each template normal in the sub-pixel fit
 COARSE_POINTS = 80  # template points used at the coarsest level (evenly thinned)

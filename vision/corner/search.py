@@ -237,7 +237,6 @@ def _shape_score(model, roi, x, y, a, polarity, ext=None, roi1=None, sigma_img=N
     f = []
     ext_sc = extend.extension_scores(model, ext[0][0], ext[0][1], ext[1], x, y, a, ext[2]) \
         if ext is not None else [(math.nan, 0.0)] * 2
-    lens = model.arm_frame()[3]
     f0 = _arm_scores(model, roi, 0, x, y, a, polarity)
     f1 = _arm_scores(model, roi1, 1, x, y, a, polarity) if roi1 is not None else [0.0, 0.0]
     sh = [] if (parts is not None and sigma_img) else None

@@ -24,7 +24,8 @@ from cellctl.errors import ImageError
 from vision.corner import extend, plate
 from vision.corner import surface as surf
 from vision.corner.arms import arm_points, find_arms
-from vision.corner.image import check_roi, gradients, magnitude, to_gray
+from vision.corner.image import check_roi, gradients, to_gray
+from vision.gradient import magnitude
 from vision.corner.model import POLARITIES, CornerModel, _default_surface_roi, _subpixel_edges, surf_gain
 
 log = logging.getLogger(__name__)

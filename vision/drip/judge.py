@@ -424,7 +424,7 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         ri, rj = ratios(i, j), ratios(j, i)
         mi = float(np.median(ri)) if ri is not None else None
         mj = float(np.median(rj)) if rj is not None else None
-        (ti, wi), (tj, wj) = tube_steps(i, j), tube_steps(j, i)
+        (ti, _), (tj, _) = tube_steps(i, j), tube_steps(j, i)
         di, dj = (i, j) in dive_set, (j, i) in dive_set
         if relaxed_points is not None and mi is None and mj is None and not (ti or tj or di or dj):
             # a small contact (a tube tip on a wall, a crescent of two chambers): the few

@@ -200,7 +200,6 @@ def _score_quarter(model, ux2, uy2, peaks, max_cand: int = 20):
     k1 = np.argmax(sc1, axis=1)
     best1 = poses1.reshape(C, -1, 3)[np.arange(C), k1]
     bscale = scales[k1 // n1]
-    step = (scales[1] - scales[0]) / 2 if len(scales) > 1 else 0.0
     g2 = [M.grid(b, [-0.5, 0, 0.5], [-1.0, 0, 1.0]) for b in best1]
     n2 = len(g2[0])
     dss = (0.0,)

@@ -28,23 +28,11 @@ import logging
 import cv2
 import numpy as np
 
+from vision.gradient import magnitude
+
 log = logging.getLogger(__name__)
 
 N_BINS = 60  # orientation bins (6 deg), = coarse angle step
-
-
-def magnitude(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
-    """Gradient magnitude sqrt(dx^2 + dy^2) of two (H, W) float32 derivative images,
-    (H, W) float32, the same bits on every call and in every process.
-
-    ``cv2.magnitude`` on OpenCV's IPP path (opencv-python on x86) returns different
-    last bits from call to call on the same input; an argmax between poses scoring
-    within a float32 ulp then moved ``judge_drip``'s answers by up to 0.4 px / 0.1 deg
-    between runs of one image.  numpy's float32 multiply, add and sqrt are IEEE
-    correctly rounded, element by element."""
-    m = np.multiply(dx, dx, dtype=np.float32)
-    m += np.multiply(dy, dy, dtype=np.float32)
-    return np.sqrt(m, out=m)
 
 
 def gradients(gray: np.ndarray, sigma: float = 1.0, mag_min: float = 4.0):
