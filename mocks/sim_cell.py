@@ -53,7 +53,8 @@ RECIPE_DP, RECIPE_DRIP = 1, 2
 WORLD_LIGHT_TIMEOUT_S = 2.0
 #: ``sim://ur?...`` options: emulator options, by type
 UR_OPTIONS = {"noise_mm": float, "gain_error": float, "seed": int, "host": str,
-              "stream_hz": float, "pstop_unlock_delay_s": float, "arm": str}
+              "stream_hz": float, "pstop_unlock_delay_s": float, "arm": str,
+              "time_scale": float}
 
 _SESSIONS: list["SimCell"] = []      # started sessions, the current one last
 

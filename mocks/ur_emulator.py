@@ -97,6 +97,11 @@ class UrEmulatorProcess:
         JSON-lines side channel port on the same host.
     pstop_unlock_delay_s : float
         A real controller refuses to unlock a protective stop for 5 s; 0 here.
+    time_scale : float
+        Moves (and stop ramps) take ``1/time_scale`` of their real time: speed x k,
+        acceleration x k^2, the same paths (0.1-20; 1 by default).  The tests' end-to-end
+        runs use it (``sim://ur?time_scale=4``) to wait less; :meth:`UrEmulatorControl.
+        set_time_scale` changes it while the emulator runs.
     arm : str, optional
         The arm emulated: ``UR5e`` (default, 850 mm reach), ``UR10e`` (1300 mm),
         ``UR20`` (1750 mm); a linear move beyond its reach ends in a protective stop.
@@ -106,7 +111,7 @@ class UrEmulatorProcess:
                  gain_error: float = 0.0, seed: int = 0, initial_pose=None,
                  initial_joints=None, stream_hz: float = 250.0,
                  control_port: int = CONTROL_PORT, pstop_unlock_delay_s: float = 0.0,
-                 arm: str | None = None):
+                 arm: str | None = None, time_scale: float = 1.0):
         from mocks.ur_emulator_kin import arm_by_name
         self._auto_host = host is None
         self.host = host or ""
@@ -118,7 +123,7 @@ class UrEmulatorProcess:
                         "initial_joints": None if initial_joints is None else list(initial_joints),
                         "stream_hz": float(stream_hz), "control_port": int(control_port),
                         "pstop_unlock_delay_s": float(pstop_unlock_delay_s),
-                        "arm": arm_by_name(arm).name}
+                        "arm": arm_by_name(arm).name, "time_scale": float(time_scale)}
         self.proc: subprocess.Popen | None = None
         self.ready_info: dict = {}
 

@@ -39,6 +39,14 @@ def _listen(host: str, port: int) -> socket.socket:
 _PROGRAM_RE = re.compile(r"^(def|sec)\s+\w+\(\)\s*:\s*$.*?^end\s*$\n?", re.M | re.S)
 
 
+def _check_time_scale(k) -> float:
+    """The emulator's time scale (moves take ``1/k`` of their real time), checked."""
+    k = float(k)
+    if not 0.1 <= k <= 20.0:
+        raise ValueError(f"time scale must be in [0.1, 20], got {k}")
+    return k
+
+
 class UrEmulatorServer:
     """The emulator inside its process: sockets, threads and the model.
 
@@ -48,7 +56,8 @@ class UrEmulatorServer:
     def __init__(self, host: str = "127.0.0.2", *, noise_mm: float = 0.03,
                  gain_error: float = 0.0, seed: int = 0, initial_pose=None, initial_joints=None,
                  stream_hz: float = 250.0, control_port: int = CONTROL_PORT,
-                 pstop_unlock_delay_s: float = 0.0, arm: str | None = None):
+                 pstop_unlock_delay_s: float = 0.0, arm: str | None = None,
+                 time_scale: float = 1.0):
         if not host.startswith("127."):
             raise ValueError(f"the UR emulator binds loopback addresses only, got {host!r}")
         self.host, self.control_port, self.stream_hz = host, control_port, float(stream_hz)
@@ -60,6 +69,7 @@ class UrEmulatorServer:
                              initial_pose=pose_m, initial_joints=initial_joints,
                              pstop_unlock_delay_s=pstop_unlock_delay_s,
                              **({"arm": arm} if arm else {}))
+        self.model.time_scale = _check_time_scale(time_scale)
         self.lock = threading.Lock()
         self.stop_event = threading.Event()
         self.rtde: list[RtdeConnection] = []
@@ -403,9 +413,7 @@ class UrEmulatorServer:
                            str(req.get("at", "now")))
             return {}
         if cmd == "set_time_scale":
-            k = float(req.get("scale", 1.0))
-            if not 0.1 <= k <= 20.0:
-                raise ValueError(f"time scale must be in [0.1, 20], got {k}")
+            k = _check_time_scale(req.get("scale", 1.0))
             with self.lock:
                 m.time_scale = k
                 m.event(f"time scale {k:g} (moves take 1/{k:g} of their real time)")

@@ -18,6 +18,7 @@ from mocks.sim_commission import commission_dp, fast_cfg
 from controller.cell.session import CellSession
 from controller.config import load_config
 from mocks.sim_cell import SimCell
+from sim_speed import ROBOT_URL
 from test_cell_handshake import BASE, C, S, Plc
 
 pytestmark = pytest.mark.slow
@@ -27,6 +28,7 @@ pytestmark = pytest.mark.slow
 def sim(tmp_path_factory):
     d = tmp_path_factory.mktemp("dpsim")
     cfg = fast_cfg(load_config(None), d)
+    cfg["robot"]["url"] = ROBOT_URL       # moves 4x faster (tests/sim_speed.py)
     sim = SimCell(cfg, seed=7, with_plc=False).start()
     real = sim.cfg
     commission_dp(sim, real)

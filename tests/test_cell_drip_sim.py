@@ -11,12 +11,14 @@ from mocks.sim_commission import commission_drip, fast_cfg
 from controller.cell.runner import CellRun
 from controller.config import load_config
 from mocks.sim_cell import SimCell
+from sim_speed import ROBOT_URL
 
 pytestmark = pytest.mark.slow
 
 
 def test_drip_cycles_pick_upper_parts_and_report_counts(tmp_path):
     cfg = fast_cfg(load_config(None), tmp_path)
+    cfg["robot"]["url"] = ROBOT_URL       # moves 4x faster (tests/sim_speed.py)
     with SimCell(cfg, seed=11, with_plc=False) as sim:
         commission_drip(sim, sim.cfg)
     requests = CellRun.plc_requests("drip", 3)

@@ -28,6 +28,7 @@ from pathlib import Path
 import pytest
 
 from mocks.sim_commission import commission, write_config
+from sim_speed import ROBOT_URL
 from controller.config import load_config, resolve_path
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
@@ -62,7 +63,8 @@ def test_sigkill_mid_cycle_restart_comes_up_stopped_reports_gripper_keeps_record
     from controller.cyclelog import CycleLog
     from mocks.plc_emulator import EmulatorPolicy
     from mocks.sim_cell import SimCell
-    cfg0 = load_config(write_config(tmp_path / "cell.toml", tmp_path / "data"))
+    cfg0 = load_config(write_config(tmp_path / "cell.toml", tmp_path / "data",
+                                    {"robot": {"url": ROBOT_URL}}))     # moves 4x faster
     policy = EmulatorPolicy(recipes=(2,), seed=SEED, cycle_timeout_s=4.0)
     with SimCell(cfg0, seed=SEED, plc_policy=policy) as sim:
         commission(sim, sim.cfg, dp=False, drip=True)

@@ -16,6 +16,7 @@ import time
 import pytest
 
 from mocks.sim_commission import commission, write_config
+from sim_speed import ROBOT_URL
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
@@ -57,7 +58,8 @@ def observed(tmp_path_factory):
     from controller.opcua.server import OpcuaServer
     from controller.opcua.settings import settings_from_config
     d = tmp_path_factory.mktemp("opcua-cell")
-    path = write_config(d / "cell.toml", d / "data", {"cell": {"cycle_timeout_s": 20.0}})
+    path = write_config(d / "cell.toml", d / "data", {"cell": {"cycle_timeout_s": 20.0},
+                                                      "robot": {"url": ROBOT_URL}})  # 4x
     cfg = load_config(path)
     url = f"opc.tcp://127.0.0.1:{_free_port()}"
     server = OpcuaServer(settings_from_config(cfg, url), cfg).start()

@@ -15,6 +15,7 @@ from controller.config import default_config_text, load_config
 from cellctl.errors import ConfigError
 from mocks.plc_emulator import EmulatorPolicy, PlcEmulator
 from mocks.sim_cell import SimCell
+from sim_speed import ROBOT_URL
 
 pytestmark = pytest.mark.slow
 
@@ -28,6 +29,7 @@ def config_file(tmp_path_factory):
     d = tmp_path_factory.mktemp("runcmd")
     text = default_config_text().replace('data_dir = "var"', f'data_dir = "{d}"')
     text = text.replace('calibration = "calibration_86.json"', 'calibration = ""')
+    text = text.replace('url = "sim://ur"', f'url = "{ROBOT_URL}"', 1)   # moves 4x faster
     text = text.replace("speed_mm_s = 250\napproach_speed_mm_s = 50\naccel_mm_s2 = 1200\n"
                         "vacuum_settle_s = 0.2",
                         "speed_mm_s = 1500\napproach_speed_mm_s = 500\naccel_mm_s2 = 8000\n"

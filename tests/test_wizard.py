@@ -18,6 +18,7 @@ from calib.calibfile import Calibration, CameraCalibration, load_calibration, sa
 from controller.config import default_config_text, load_config
 from cellctl.errors import CalibrationError
 from mocks.sim_cell import SimCell
+from sim_speed import ROBOT_URL
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -36,8 +37,11 @@ def test_wizard_auto_calibrates_the_embedded_sim_cell_over_a_damaged_file(tmp_pa
     (var / "calibration.json").write_bytes(damaged)
     with pytest.raises(CalibrationError, match="damaged"):
         load_calibration(var / "calibration.json")
-    p = _cellctl(["calibrate", "--auto", "--json", "--camera", "dp1", "--grid", "3",
-                  "--seed", "3"], tmp_path)
+    # the embedded default but for the robot: its moves 4x faster (tests/sim_speed.py)
+    cfg = tmp_path / "cell.toml"
+    cfg.write_text(default_config_text().replace('url = "sim://ur"', f'url = "{ROBOT_URL}"', 1))
+    p = _cellctl(["calibrate", "--config", str(cfg), "--auto", "--json", "--camera", "dp1",
+                  "--grid", "3", "--seed", "3"], tmp_path)
     out, err = p.communicate(timeout=110)
     assert p.returncode == 0, err.decode()[-2000:]
     summary = json.loads(out.decode().strip().splitlines()[-1])
@@ -128,6 +132,7 @@ def test_wizard_drip_step_sweeps_the_light_teaches_and_maps_the_conveyor(tmp_pat
     from mocks.sim_operator import SimOperator
     cfg = load_config()
     cfg["cell"]["data_dir"] = str(tmp_path / "var")
+    cfg["robot"]["url"] = ROBOT_URL           # moves 4x faster (tests/sim_speed.py)
     settings = WizardSettings(drip_grid_n=2, drip_angles_deg=(-45.0, 45.0), speed_mm_s=1000.0,
                               accel_mm_s2=5000.0)   # the simulated cell: no reason to crawl
     with SimCell(cfg, seed=4, with_plc=False) as sim:
