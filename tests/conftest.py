@@ -31,9 +31,17 @@ def hil_env(var: str) -> str | None:
 # A socket or file dropped unclosed inside a reference cycle warns (ResourceWarning) only when
 # the garbage collector finds it, in whichever later test that happens: the warning then
 # names an innocent test (issue 14: test_plc_map's hypothesis test was charged with two
-# sockets).  Collecting after every test (about 40 ms each) makes the test that dropped it
+# sockets).  Collecting after every test makes the test that dropped it
 # fail, with the object named; a module's fixtures are checked when the module ends.
-def _fail_on_leaks(where: str) -> None:
+def _fail_on_leaks(where: str, everything: bool = False) -> None:
+    """Collect the garbage and fail naming ``where`` when it held a resource unclosed.
+
+    After each collection the survivors are frozen (:func:`gc.freeze`): the next test's
+    collection looks only at what was allocated since, a few ms instead of a pass over the
+    whole heap of a process that has imported the controller, the vision stack and asyncua
+    (about 0.1 s a test, a minute over the suite).  Something allocated before a test and
+    dropped during it is found by the module's check (``everything``: unfreeze, collect all).
+    """
     import gc
     import sys
     import warnings
@@ -49,9 +57,12 @@ def _fail_on_leaks(where: str) -> None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error", ResourceWarning)   # the finalizer's warning, raised
+            if everything:
+                gc.unfreeze()
             gc.collect()
     finally:
         sys.unraisablehook = old
+        gc.freeze()
     if leaks:
         pytest.fail(f"{where} left {len(leaks)} resource(s) unclosed: " + "; ".join(leaks),
                     pytrace=False)
@@ -66,7 +77,7 @@ def _no_leak_in_this_test(request):
 @pytest.fixture(autouse=True, scope="module")
 def _no_leak_in_this_modules_fixtures(request):
     yield
-    _fail_on_leaks(f"the fixtures of {request.node.nodeid}")
+    _fail_on_leaks(f"the fixtures of {request.node.nodeid}", everything=True)
 
 
 # -- the UR controller emulator: one way to start it -----------------------------------------

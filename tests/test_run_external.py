@@ -99,12 +99,26 @@ def outside(tmp_path_factory):
                            text=True)
     try:
         urls = _json_line(sim)
+        _fast_robot(urls["robot_control"])
         yield {"dir": d, "image": img, "robot": urls["robot"], "light": urls["light"]}
     finally:
         sim.send_signal(signal.SIGTERM)
         sim.wait(20)
         sim.stdout.close()
         sim.stderr.close()
+
+
+def _fast_robot(control: str) -> None:
+    """The emulator's moves 4x faster from now on (tests/sim_speed.py), through its side
+    channel as a test rig would; the cell sees the same robot over RTDE."""
+    from mocks.ur_emulator import UrEmulatorControl
+    from sim_speed import TIME_SCALE
+    host, port = control.rsplit(":", 1)
+    ctl = UrEmulatorControl(host, int(port))
+    try:
+        ctl.set_time_scale(TIME_SCALE)
+    finally:
+        ctl.close()
 
 
 def _config(outside, plc_url: str, name: str) -> Path:
