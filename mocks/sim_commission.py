@@ -196,6 +196,7 @@ def teach_dp(sim, cfg: dict, product: str = "1") -> None:
         robot.move_l(up, 1000, 5000)
         robot.move_l(feed, 300, 5000)
         robot.set_digital_out(vac, True)
+        sim.truth()      # the world reads the gripper now, at the feed (see below)
         robot.move_l(up, 300, 5000)
         insp = pose_from_config(pc["inspection_pose"] or dp["inspection_pose"])
         robot.move_l(pose_with_z(insp, insp.z_mm + 100), 1000, 5000)
@@ -213,6 +214,10 @@ def teach_dp(sim, cfg: dict, product: str = "1") -> None:
         robot.move_l(up, 1000, 5000)
         robot.move_l(feed, 300, 5000)
         robot.set_digital_out(vac, False)
+        # the world follows the gripper by polling the emulator (100 Hz); a truth request
+        # polls once more, so the plate is gripped / released here even when that thread
+        # is late on a busy machine and the robot runs at a test's time scale
+        sim.truth()
         robot.move_l(up, 300, 5000)
         robot.move_l(home, 1000, 5000)
     finally:
