@@ -127,6 +127,27 @@ def _blurred_profile(model: DripModel, side: int, sigma_px: float = 4.0) -> np.n
     return model.cache[key]
 
 
+def _near_ends(matches: list[Match], fps: dict) -> dict:
+    """{(match index, side): [j, ...]}: the footprints ``fps`` (in their order, the match's
+    own left out) whose "near" mask holds the last point of a tube that ended at a tip.
+    One ``contains`` call per footprint for all tube ends."""
+    keys, ends = [], []
+    for i, m in enumerate(matches):
+        for side, tb in enumerate(m.extra.get("tubes", ())):
+            if tb is not None and tb["end"] == "tip":
+                keys.append((i, side))
+                ends.append(tb["centre"][-1])
+    out = {k: [] for k in keys}
+    if not keys:
+        return out
+    ends = np.array(ends)
+    owner = np.array([k[0] for k in keys])
+    for j, fp in fps.items():
+        for q in np.flatnonzero(fp.contains(ends, "near") & (owner != j)):
+            out[keys[q]].append(j)
+    return out
+
+
 def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: dict) -> list:
     """Tubes that go under another part: a tube whose trace ends at or in another part's
     footprint is followed on with its blurred cross-section; where it goes on inside that
@@ -139,12 +160,13 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
            if tb is not None and tb.get("under") is not None]
     # this design's tube length here, as a share of the taught one: the tubes that end in
     # the open (both sides)
+    near_end = _near_ends(matches, fps)
     free_ratios = []
     for i, m in enumerate(matches):
         for side, tb in enumerate(m.extra.get("tubes", [None, None])):
             if tb is None or tb["end"] != "tip" or len(tb["centre"]) < 2:
                 continue
-            if not any(fp.contains(tb["centre"][-1:], "near")[0] for j, fp in fps.items() if j != i):
+            if not near_end[(i, side)]:
                 free_ratios.append(_length(tb["centre"]) / m.extra["frame"].scale
                                    / model.tubes[side]["length_px"])
     for side, t in enumerate(model.tubes):
@@ -155,15 +177,13 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
             tb = m.extra.get("tubes", [None, None])[side]
             if tb is None or tb["end"] != "tip":
                 continue
-            end = tb["centre"][-1:]
             if len(tb["centre"]) >= 2:
                 d = tb["centre"][-1] - tb["centre"][-2]
                 head = math.atan2(d[1], d[0])
             else:   # lost at once: the root itself may lie under another part
                 head = _tube_roots(model, m)[side][1]
-            for j, fp in fps.items():
-                if j != i and fp.contains(end, "near")[0]:
-                    cand.append((i, j, tb, head))
+            for j in near_end[(i, side)]:
+                cand.append((i, j, tb, head))
         if not cand:
             continue
         # one continuation per tube end; each part near the end is then checked

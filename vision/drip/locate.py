@@ -152,8 +152,9 @@ def candidates(model: DripModel, pyr: Pyramid):
     L2 = model.levels[2]
     ux2, uy2, mag2 = M.gradients(pyr.g2, 1.0, 0.0)
     floor2 = M.noise_floor(mag2, L2["mag"])
-    ux2[mag2 < floor2] = 0.0
-    uy2[mag2 < floor2] = 0.0
+    low = mag2 < floor2
+    ux2[low] = 0.0
+    uy2[low] = 0.0
     scored = _score_quarter(model, ux2, uy2, peaks, n_max + 3)
     return _accept(model, ux2, uy2, scored, labels, grp), flags, labels, grp, (ux2, uy2)
 
@@ -219,12 +220,12 @@ def _claim(model, ux2, uy2, pose2, scale):
     L2 = model.levels[2]
     p = np.rint(transform(L2["pts"].astype(np.float64), pose2, scale)).astype(np.int64)
     h, w = ux2.shape
-    for dx in (-1, 0, 1):
-        for dy in (-1, 0, 1):
-            x = np.clip(p[:, 0] + dx, 0, w - 1)
-            y = np.clip(p[:, 1] + dy, 0, h - 1)
-            ux2[y, x] = 0.0
-            uy2[y, x] = 0.0
+    d = np.array([-1, 0, 1])
+    x = np.clip(p[:, 0, None] + d, 0, w - 1)[:, :, None]     # all 9 neighbours at once
+    y = np.clip(p[:, 1, None] + d, 0, h - 1)[:, None, :]
+    flat = (y * w + x).ravel()
+    np.put(ux2, flat, 0.0)
+    np.put(uy2, flat, 0.0)
 
 
 def _accept(model, ux2, uy2, scored, labels, grp):

@@ -128,8 +128,9 @@ def _mosaic(pyr: Pyramid, boxes, floor_mag: float):
             g = np.zeros((8, 8), np.uint8)
         gx, gy, gm = M.gradients(g, 1.0, 0.0)
         fl = M.noise_floor(gm, floor_mag)
-        gx[gm < fl] = 0.0
-        gy[gm < fl] = 0.0
+        low = gm < fl
+        gx[low] = 0.0
+        gy[low] = 0.0
         grads.append((gx, gy))
         shifts.append((x - ox, -oy))
         xs.append(x)

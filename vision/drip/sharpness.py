@@ -23,6 +23,11 @@ ACROSS_PX = np.arange(-3.0, 3.5, 1.0)
 def sample(image: np.ndarray, weights_rgb, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """Bilinear grey samples at (xs, ys) (any equal shapes, float px) of a BGR or grey
     image; the Eq. 7 weights turn colour into grey.  Outside the image: NaN."""
+    return sample_any_outside(image, weights_rgb, xs, ys)[0]
+
+
+def sample_any_outside(image: np.ndarray, weights_rgb, xs: np.ndarray, ys: np.ndarray):
+    """:func:`sample` and whether any point lies outside the image (False: no NaN)."""
     shp = np.shape(xs)
     mx = np.asarray(xs, np.float32).reshape(1, -1)
     my = np.asarray(ys, np.float32).reshape(1, -1)
@@ -35,15 +40,29 @@ def sample(image: np.ndarray, weights_rgb, xs: np.ndarray, ys: np.ndarray) -> np
                                       cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
                             for a in range(0, n, 30000)], 1)
     if image.ndim == 3:
-        wv = np.array([weights_rgb[2], weights_rgb[1], weights_rgb[0]], np.float32)
+        wv = _bgr_weights(weights_rgb)
         v = v.reshape(-1, 3).astype(np.float32) @ wv
     else:
         v = v.reshape(-1).astype(np.float32)
     v = v.reshape(shp)
-    if mx.min() < 0 or my.min() < 0 or mx.max() > w - 1 or my.max() > h - 1:
+    outside = bool(mx.min() < 0 or my.min() < 0 or mx.max() > w - 1 or my.max() > h - 1)
+    if outside:
         bad = (mx < 0) | (my < 0) | (mx > w - 1) | (my > h - 1)
         v = np.where(bad.reshape(shp), np.nan, v)
-    return v
+    return v, outside
+
+
+_WEIGHTS: dict = {}
+
+
+def _bgr_weights(weights_rgb) -> np.ndarray:
+    """(3,) float32 B, G, R weights (made once per weights tuple)."""
+    key = tuple(float(x) for x in weights_rgb)
+    wv = _WEIGHTS.get(key)
+    if wv is None:
+        wv = _WEIGHTS[key] = np.array([key[2], key[1], key[0]], np.float32)
+        wv.setflags(write=False)
+    return wv
 
 
 def edge_strength(image: np.ndarray, weights_rgb, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:

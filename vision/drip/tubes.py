@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from vision.drip.sharpness import sample
+from vision.drip.sharpness import sample, sample_any_outside
 
 STEP_PX = 9.0
 TURN_DEG = (-16.0, -8.0, 0.0, 8.0, 16.0)
@@ -101,7 +101,6 @@ def trace_many(image, weights_rgb, roots: np.ndarray, headings, hw: float, templ
     pos = np.asarray(roots, np.float64).copy()
     miss = np.zeros(T, int)
     end = np.zeros(T, int)            # 0 length, 1 tip, 2 frame
-    active = np.ones(T, bool)
     along = np.array([-1.5, 1.5])[None, None, :, None]
     o = wide[None, None, None, :]
     ct, st = np.cos(turns)[None, :], np.sin(turns)[None, :]
@@ -111,54 +110,70 @@ def trace_many(image, weights_rgb, roots: np.ndarray, headings, hw: float, templ
         shift_t[k:k + S, k] = tm
         shift_1[k:k + S, k] = 1.0
     penalty = (0.02 * np.abs(np.asarray(TURN_DEG)) / 18.0)[None, :, None]
+    # the active tubes' state is kept compact (rows of the active tubes only) and written
+    # back when a tube stops: the same arithmetic as indexing every array every step
+    ids = np.arange(T)
+    pos_a, head_a, miss_a, cnt_a, len_a = pos, head, miss, count.copy(), max_lens
+    bounds = np.array([w, h], np.float64)
+    rows = np.arange(T)
     step = 0
-    while active.any() and step < n_steps:
+    while len(ids) and step < n_steps:
         step += 1
-        idx = np.flatnonzero(active)
-        r = np.arange(len(idx))
-        ch, sh = np.cos(head[idx])[:, None], np.sin(head[idx])[:, None]
+        n = len(ids)
+        r = rows[:n]
+        ch, sh = np.cos(head_a)[:, None], np.sin(head_a)[:, None]
         c = ch * ct - sh * st                                      # cos, sin of (t, A) headings
         s_ = sh * ct + ch * st
-        cx = pos[idx, 0, None] + STEP_PX * c
-        cy = pos[idx, 1, None] + STEP_PX * s_
+        cx = pos_a[:, 0, None] + STEP_PX * c
+        cy = pos_a[:, 1, None] + STEP_PX * s_
         c4, s4 = c[..., None, None], s_[..., None, None]
         xs = cx[..., None, None] + along * c4 - o * s4
         ys = cy[..., None, None] + along * s4 + o * c4
-        prof = sample(image, weights_rgb, xs, ys).mean(2)          # (t, A, S + 4)
-        bad = np.isnan(prof).any(-1)                               # off the image
-        prof[bad] = 0.0
+        v, outside = sample_any_outside(image, weights_rgb, xs, ys)
+        prof = v.mean(2)                                           # (t, A, S + 4)
+        if outside:
+            bad = np.isnan(prof).any(-1)                           # off the image
+            prof[bad] = 0.0
         # normalised correlation at lateral shifts -2..2 px (the template is zero-mean):
         # the five shifted windows as matrix products
         num = prof @ shift_t
         sq = (prof * prof) @ shift_1 - (prof @ shift_1) ** 2 / S
         sc = num / (np.sqrt(np.maximum(sq, 0.0)) + 1e-6)
-        sc[bad] = -1.0
+        if outside:
+            sc[bad] = -1.0
         sc -= penalty
-        flat = sc.reshape(len(idx), -1)
+        flat = sc.reshape(n, -1)
         k = np.argmax(flat, axis=1)
         ka, kl = np.divmod(k, 5)
         best_sc = flat[r, k]
         shift = (kl - 2).astype(np.float64)
-        new = np.empty((len(idx), 2))
+        new = np.empty((n, 2))
         new[:, 0] = cx[r, ka] - shift * s_[r, ka]
         new[:, 1] = cy[r, ka] + shift * c[r, ka]
-        track[idx, count[idx]] = new
-        ncc[idx, count[idx]] = best_sc
-        count[idx] += 1
-        off_img = bad.all(1) | (new[:, 0] < 0) | (new[:, 0] >= w) | (new[:, 1] < 0) \
-            | (new[:, 1] >= h)
+        track[ids, cnt_a] = new
+        ncc[ids, cnt_a] = best_sc
+        cnt_a = cnt_a + 1
+        off_img = ((new < 0) | (new >= bounds)).any(1)
+        if outside:
+            off_img |= bad.all(1)
         good = best_sc >= min_ncc
         # a crossing dips the correlation a little for a few steps; a step with no
         # tube-like profile at all (past the tip) ends the tube sooner
-        miss[idx] = np.where(good, 0, miss[idx] + np.where(best_sc < 0.4, max_miss,
-                                                           np.where(best_sc < 0.65, 2, 1)))
-        d = new - pos[idx]
-        head[idx] = np.where(good, np.arctan2(d[:, 1], d[:, 0]), head[idx])
-        pos[idx] = new
-        tip = ~off_img & (miss[idx] >= max_miss)
-        end[idx[off_img]] = 2
-        end[idx[tip]] = 1
-        active[idx[off_img | tip | ((count[idx] - 1) * STEP_PX >= max_lens[idx])]] = False
+        miss_a = np.where(good, 0, miss_a + np.where(best_sc < 0.4, max_miss,
+                                                     np.where(best_sc < 0.65, 2, 1)))
+        d = new - pos_a
+        head_a = np.where(good, np.arctan2(d[:, 1], d[:, 0]), head_a)
+        pos_a = new
+        tip = ~off_img & (miss_a >= max_miss)
+        stop = off_img | tip | ((cnt_a - 1) * STEP_PX >= len_a)
+        if stop.any():
+            end[ids[off_img]] = 2
+            end[ids[tip]] = 1
+            count[ids] = cnt_a
+            keep = ~stop
+            ids, pos_a, head_a, miss_a, cnt_a, len_a = (ids[keep], pos_a[keep], head_a[keep],
+                                                        miss_a[keep], cnt_a[keep], len_a[keep])
+    count[ids] = cnt_a
     out = []
     names = ("length", "tip", "frame")
     last = []
@@ -201,12 +216,22 @@ def trace_many(image, weights_rgb, roots: np.ndarray, headings, hw: float, templ
     return out
 
 
+def _central_diff(c: np.ndarray) -> np.ndarray:
+    """``np.gradient(c, axis=0)`` of (N >= 2, 2) points (unit spacing: central differences
+    inside, one-sided at the ends), the same values without its generic overhead."""
+    d = np.empty_like(c)
+    d[1:-1] = (c[2:] - c[:-2]) / 2.0
+    d[0] = c[1] - c[0]
+    d[-1] = c[-1] - c[-2]
+    return d
+
+
 def tube_polygon(centre: np.ndarray, hw: float) -> np.ndarray:
     """Outline (P, 2) float32 of a tube of half width ``hw`` around a centre line."""
     if len(centre) < 2:
         c = centre[0] if len(centre) else np.zeros(2)
         return np.array([c + (-hw, -hw), c + (hw, -hw), c + (hw, hw), c + (-hw, hw)], np.float32)
-    d = np.gradient(centre, axis=0)
+    d = _central_diff(centre)
     d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
     nrm = np.stack([-d[:, 1], d[:, 0]], 1)
     left = centre + hw * nrm
@@ -228,7 +253,7 @@ def tube_edges(centre: np.ndarray, hw: float, spacing_px: float = 3.0):
     cx = np.interp(t, s, centre[:, 0])
     cy = np.interp(t, s, centre[:, 1])
     c = np.stack([cx, cy], 1)
-    d = np.gradient(c, axis=0) if len(c) > 1 else np.array([[1.0, 0.0]])
+    d = _central_diff(c) if len(c) > 1 else np.array([[1.0, 0.0]])
     d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
     nrm = np.stack([-d[:, 1], d[:, 0]], 1)
     pts = np.concatenate([c + hw * nrm, c - hw * nrm])
