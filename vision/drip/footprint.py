@@ -92,13 +92,22 @@ class Footprint:
         e[yi[ok], xi[ok]] = 255
         k = max(1, grow_px // 2)
         ker = np.ones((2 * k + 1,) * 2, np.uint8)
-        self.edges = cv2.dilate(e, ker)
         self.edge_bins = None
-        if dirs is not None:
-            b = orientation_bin(dirs)
-            bins = np.zeros((N_ORIENT, h, w), np.uint8)
-            bins[b[ok], yi[ok], xi[ok]] = 255
-            self.edge_bins = np.stack([cv2.dilate(m, ker) for m in bins]) > 0
+        if dirs is None:
+            self.edges = cv2.dilate(e, ker)
+            return
+        # the all-orientation mask and the N_ORIENT per-orientation masks stacked with k
+        # zero rows between them: one dilation, the same pixels as one dilation each
+        # (rows of zeros are what the constant border gives a max filter there)
+        b = orientation_bin(dirs)
+        g = h + k
+        stack = np.zeros(((N_ORIENT + 1) * g, w), np.uint8)
+        stack[:h] = e
+        stack[(b[ok] + 1) * g + yi[ok], xi[ok]] = 255
+        grown = cv2.dilate(stack, ker)
+        self.edges = grown[:h]
+        self.edge_bins = np.stack([grown[(q + 1) * g:(q + 1) * g + h]
+                                   for q in range(N_ORIENT)]) > 0
 
     def parallel(self, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         """Points lying on this part's edges that run within ~45 deg of the point's own edge

@@ -253,9 +253,12 @@ def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray
                 near.append((i, j))
     # a tube is traced when its reach can meet another part's body or tubes
     which = set()
+    roots = {}
     for i, j in near:
         for a, b in ((i, j), (j, i)):
-            for side, r in enumerate(_tube_roots(model, matches[a])):
+            if a not in roots:
+                roots[a] = _tube_roots(model, matches[a])
+            for side, r in enumerate(roots[a]):
                 if r is None:
                     continue
                 lo, hi = boxes[b][0] - reach - r[2], boxes[b][1] + reach + r[2]
@@ -287,8 +290,12 @@ def _evidence_points(model: DripModel, m: Match):
 def _evidence_points_(model: DripModel, m: Match):
     L0 = model.levels[0]
     p0, d0 = template_points(model, m)
-    pts, dirs, ref = [p0[::2]], [d0[::2]], [L0["sharp"][::2].astype(np.float64)]
-    cham = [np.isin(L0["labels"][::2], CHAMBER_LABELS)]
+    per_model = model.cache.get("evidence_template")     # the same for every part
+    if per_model is None:
+        per_model = model.cache["evidence_template"] = (
+            L0["sharp"][::2].astype(np.float64), np.isin(L0["labels"][::2], CHAMBER_LABELS))
+    pts, dirs, ref = [p0[::2]], [d0[::2]], [per_model[0]]
+    cham = [per_model[1]]
     for k, t in enumerate(m.extra.get("tubes", ())):
         if t is None:
             continue

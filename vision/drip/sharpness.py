@@ -57,11 +57,15 @@ _WEIGHTS: dict = {}
 
 def _bgr_weights(weights_rgb) -> np.ndarray:
     """(3,) float32 B, G, R weights (made once per weights tuple)."""
-    key = tuple(float(x) for x in weights_rgb)
-    wv = _WEIGHTS.get(key)
+    try:
+        wv = _WEIGHTS.get(weights_rgb)
+    except TypeError:       # not hashable (a list or an array)
+        return np.array([weights_rgb[2], weights_rgb[1], weights_rgb[0]], np.float32)
     if wv is None:
-        wv = _WEIGHTS[key] = np.array([key[2], key[1], key[0]], np.float32)
+        wv = np.array([weights_rgb[2], weights_rgb[1], weights_rgb[0]], np.float32)
         wv.setflags(write=False)
+        if len(_WEIGHTS) < 64:
+            _WEIGHTS[weights_rgb] = wv
     return wv
 
 

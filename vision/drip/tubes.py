@@ -130,7 +130,7 @@ def trace_many(image, weights_rgb, roots: np.ndarray, headings, hw: float, templ
         xs = cx[..., None, None] + along * c4 - o * s4
         ys = cy[..., None, None] + along * s4 + o * c4
         v, outside = sample_any_outside(image, weights_rgb, xs, ys)
-        prof = v.mean(2)                                           # (t, A, S + 4)
+        prof = (v[:, :, 0] + v[:, :, 1]) / 2                       # (t, A, S + 4): v.mean(2)
         if outside:
             bad = np.isnan(prof).any(-1)                           # off the image
             prof[bad] = 0.0
@@ -258,4 +258,4 @@ def tube_edges(centre: np.ndarray, hw: float, spacing_px: float = 3.0):
     nrm = np.stack([-d[:, 1], d[:, 0]], 1)
     pts = np.concatenate([c + hw * nrm, c - hw * nrm])
     dirs = np.concatenate([nrm, -nrm])
-    return pts, dirs, np.r_[t, t]
+    return pts, dirs, np.concatenate([t, t])
