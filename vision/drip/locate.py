@@ -246,14 +246,16 @@ def _accept(model, ux2, uy2, scored, labels, grp):
                                    scale=scl)[0])
         pose = (p2[0] * 4 + 1.5, p2[1] * 4 + 1.5, p2[2])
         if rest < 0.5 * s or rest < 0.45 * P["min_score"]:
-            log.debug("candidate %s (%.2f): only %.2f of its own", np.round(pose, 1), s, rest)
+            if log.isEnabledFor(logging.DEBUG):
+                log.debug("candidate %s (%.2f): only %.2f of its own", np.round(pose, 1), s, rest)
             continue
         gx3 = int(np.clip(pose[0] / 8, 0, labels.shape[1] - 1))
         gy3 = int(np.clip(pose[1] / 8, 0, labels.shape[0] - 1))
         lab = int(labels[gy3, gx3])
         if lab in n_max and used.get(lab, 0) >= n_max[lab] and s < 0.75:
-            log.debug("candidate %s (%.2f): group %d has its N=%d matches", np.round(pose, 1),
-                      s, lab, n_max[lab])
+            if log.isEnabledFor(logging.DEBUG):
+                log.debug("candidate %s (%.2f): group %d has its N=%d matches",
+                          np.round(pose, 1), s, lab, n_max[lab])
             continue
         used[lab] = used.get(lab, 0) + 1
         accepted.append((s, pose, scl, lab))

@@ -240,8 +240,9 @@ def refine_parts(model: DripModel, pyr: Pyramid, grads, cands, level: int = 2) -
             continue
         fv = min(1.0, fused[c] / vis[c])
         if fv < P["min_score"]:
-            log.debug("part at %s: fused score %.2f (%.0f %% in the frame) < %.2f",
-                      np.round(cands[c][0], 1), fused[c], 100 * vis[c], P["min_score"])
+            if log.isEnabledFor(logging.DEBUG):
+                log.debug("part at %s: fused score %.2f (%.0f %% in the frame) < %.2f",
+                          np.round(cands[c][0], 1), fused[c], 100 * vis[c], P["min_score"])
             out.append(None)
             continue
         out.append(_match(model, pyr, lp[c], sp[c], scales[c], f, float(fv), float(ls[c]),

@@ -29,10 +29,12 @@ def sample(image: np.ndarray, weights_rgb, xs: np.ndarray, ys: np.ndarray) -> np
 def sample_any_outside(image: np.ndarray, weights_rgb, xs: np.ndarray, ys: np.ndarray):
     """:func:`sample` and whether any point lies outside the image (False: no NaN)."""
     shp = np.shape(xs)
-    mx = np.asarray(xs, np.float32).reshape(1, -1)
-    my = np.asarray(ys, np.float32).reshape(1, -1)
+    n = int(np.prod(shp))
+    maps = np.empty((2, n), np.float32)     # x and y maps in one array: one min, one max
+    maps[0] = np.reshape(xs, -1)
+    maps[1] = np.reshape(ys, -1)
+    mx, my = maps[0:1], maps[1:2]
     h, w = image.shape[:2]
-    n = mx.shape[1]
     if n <= 30000:
         v = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     else:   # cv2.remap maps are limited to 32767 columns
@@ -45,7 +47,8 @@ def sample_any_outside(image: np.ndarray, weights_rgb, xs: np.ndarray, ys: np.nd
     else:
         v = v.reshape(-1).astype(np.float32)
     v = v.reshape(shp)
-    outside = bool(mx.min() < 0 or my.min() < 0 or mx.max() > w - 1 or my.max() > h - 1)
+    lo, hi = maps.min(axis=1), maps.max(axis=1)
+    outside = bool(lo[0] < 0 or lo[1] < 0 or hi[0] > w - 1 or hi[1] > h - 1)
     if outside:
         bad = (mx < 0) | (my < 0) | (mx > w - 1) | (my > h - 1)
         v = np.where(bad.reshape(shp), np.nan, v)
