@@ -118,29 +118,60 @@ def _subpixel(ux, uy, pts, dirs, poses, scales, step_xy, step_th, pivot=None):
     return out, sc[:, 0]
 
 
+#: reach (px) of :func:`match.gradients` at sigma 1: the 7-tap Gaussian and the 3-tap Sobel
+_GRAD_REACH = 4
+
+
 def _mosaic(pyr: Pyramid, boxes, floor_mag: float):
     """Gradient patches of the 1/2 level side by side (zero between them); per patch the
-    shift (level-1 px) from image to mosaic coordinates."""
-    grads, shifts, xs, x = [], [], [], 0
+    shift (level-1 px) from image to mosaic coordinates.
+
+    Each patch's gradients are those of :func:`match.gradients` on the patch alone (its
+    own reflected border, zero border directions, its own noise floor), computed for all
+    patches in one pass: every patch is padded by its reflect-101 border as wide as the
+    filters reach, so the blur and the derivatives inside it see what they would see on
+    the patch alone."""
+    R = _GRAD_REACH
+    grey, shifts, xs, x = [], [], [], 0
     for lo, hi in boxes:
         g, (ox, oy) = pyr.patch(2 * lo[0], 2 * lo[1], 2 * hi[0] + 2, 2 * hi[1] + 2, level=1)
         if g.shape[0] < 8 or g.shape[1] < 8:
             g = np.zeros((8, 8), np.uint8)
-        gx, gy, gm = M.gradients(g, 1.0, 0.0)
-        fl = M.noise_floor(gm, floor_mag)
-        low = gm < fl
-        gx[low] = 0.0
-        gy[low] = 0.0
-        grads.append((gx, gy))
+        grey.append(g)
         shifts.append((x - ox, -oy))
         xs.append(x)
         x += g.shape[1] + 2
-    H = max(g[0].shape[0] for g in grads)
+    # the padded patches side by side (their pads touch; each interior sees only its own)
+    px0 = np.cumsum([0] + [g.shape[1] + 2 * R for g in grey])
+    big = np.zeros((max(g.shape[0] for g in grey) + 2 * R, int(px0[-1])), np.uint8)
+    for g, a in zip(grey, px0):
+        big[:g.shape[0] + 2 * R, a:a + g.shape[1] + 2 * R] = cv2.copyMakeBorder(
+            g, R, R, R, R, cv2.BORDER_REFLECT_101)
+    b = cv2.GaussianBlur(big, (0, 0), 1.0)
+    dx = cv2.Sobel(b, cv2.CV_32F, 1, 0, ksize=3)
+    dy = cv2.Sobel(b, cv2.CV_32F, 0, 1, ksize=3)
+    mag = M.magnitude(dx, dy)
+    _, keep = cv2.threshold(mag, -1e-4, 1.0, cv2.THRESH_BINARY)
+    inv = cv2.divide(keep, cv2.max(mag, 1e-6))
+    for g, a in zip(grey, px0):     # each patch's zero border (see match.gradients)
+        h, w = g.shape
+        inv[R, a + R:a + R + w] = inv[R + h - 1, a + R:a + R + w] = 0.0
+        inv[R:R + h, a + R] = inv[R:R + h, a + R + w - 1] = 0.0
+    ux, uy = cv2.multiply(dx, inv), cv2.multiply(dy, inv)
+    H = max(g.shape[0] for g in grey)
     UX = np.zeros((H, x), np.float32)
     UY = np.zeros((H, x), np.float32)
-    for (gx, gy), x0 in zip(grads, xs):
-        UX[:gx.shape[0], x0:x0 + gx.shape[1]] = gx
-        UY[:gy.shape[0], x0:x0 + gy.shape[1]] = gy
+    for g, a, x0 in zip(grey, px0, xs):
+        h, w = g.shape
+        win = (slice(R, R + h), slice(a + R, a + R + w))
+        gm = mag[win]
+        fl = M.noise_floor(gm, floor_mag)
+        gx, gy = ux[win].copy(), uy[win].copy()
+        low = gm < fl
+        gx[low] = 0.0
+        gy[low] = 0.0
+        UX[:h, x0:x0 + w] = gx
+        UY[:h, x0:x0 + w] = gy
     return UX, UY, np.array(shifts, np.float64)
 
 
