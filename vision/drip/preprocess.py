@@ -90,12 +90,31 @@ def image_flags(gray_small: np.ndarray) -> list[str]:
     255 (no part contrast left).
     """
     flags = []
-    p95 = float(np.percentile(gray_small, 95))
-    if p95 < 25:
+    if _percentile_below(gray_small, 95.0, 25):
         flags.append("no_backlight")
     if float(np.mean(gray_small >= 250)) > 0.5:
         flags.append("saturated")
     return flags
+
+
+def _percentile_below(gray: np.ndarray, q: float, level: float) -> bool:
+    """``np.percentile(gray, q) < level`` for uint8 ``gray``, from its histogram: the
+    percentile lies between two neighbouring order statistics, so the order statistics
+    one place either side of them decide unless ``level`` falls between them (then
+    np.percentile itself)."""
+    if gray.dtype != np.uint8 or gray.size < 4:
+        return float(np.percentile(gray, q)) < level
+    cum = np.cumsum(np.bincount(gray.ravel(), minlength=256))
+    n = gray.size
+    i = int(q / 100.0 * (n - 1))
+    lo_k, hi_k = max(0, i - 1), min(n - 1, i + 2)
+    lo = int(np.searchsorted(cum, lo_k, side="right"))     # value of order statistic k
+    hi = int(np.searchsorted(cum, hi_k, side="right"))
+    if hi < level:
+        return True
+    if lo >= level:
+        return False
+    return float(np.percentile(gray, q)) < level
 
 
 def binarize(gray: np.ndarray, open_px: int = 3, close_px: int = 5,

@@ -247,14 +247,15 @@ def tube_edges(centre: np.ndarray, hw: float, spacing_px: float = 3.0):
     """
     if len(centre) < 2:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
-    seg = np.linalg.norm(np.diff(centre, axis=0), axis=1)
-    s = np.r_[0.0, np.cumsum(seg)]
+    seg = np.diff(centre, axis=0)
+    seg = np.sqrt((seg * seg).sum(1))        # np.linalg.norm(.., axis=1), the same sums
+    s = np.concatenate(([0.0], np.cumsum(seg)))
     t = np.arange(0.0, s[-1], spacing_px)
     cx = np.interp(t, s, centre[:, 0])
     cy = np.interp(t, s, centre[:, 1])
     c = np.stack([cx, cy], 1)
     d = _central_diff(c) if len(c) > 1 else np.array([[1.0, 0.0]])
-    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    d /= np.maximum(np.sqrt((d * d).sum(1, keepdims=True)), 1e-9)
     nrm = np.stack([-d[:, 1], d[:, 0]], 1)
     pts = np.concatenate([c + hw * nrm, c - hw * nrm])
     dirs = np.concatenate([nrm, -nrm])
