@@ -24,6 +24,7 @@ pixels; x right, y down, positive angle turns +x toward +y.
 from __future__ import annotations
 
 import logging
+import threading
 
 import cv2
 import numpy as np
@@ -259,13 +260,40 @@ def edge_pixels(gray: np.ndarray, mask: np.ndarray | None, lo: float, hi: float)
     gs = cv2.GaussianBlur(gray, (0, 0), 1.0)
     dx = cv2.Sobel(gs, cv2.CV_16S, 1, 0, ksize=3)
     dy = cv2.Sobel(gs, cv2.CV_16S, 0, 1, ksize=3)
-    e = cv2.Canny(dx, dy, lo, hi, L2gradient=True)
+    e = canny_serial(dx, dy, lo, hi)
     if mask is not None:
         e &= mask
     ys, xs = np.nonzero(e)
     ang = np.degrees(np.arctan2(dy[ys, xs].astype(np.float32), dx[ys, xs].astype(np.float32))) % 360
     b = (np.floor(ang / (360 / N_BINS)).astype(np.int64)) % N_BINS
     return np.stack([xs, ys], 1), b
+
+
+_CV_THREADS = threading.Lock()
+
+
+def canny_serial(dx: np.ndarray, dy: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``cv2.Canny(dx, dy, lo, hi, L2gradient=True)`` run with one OpenCV thread.
+
+    OpenCV's Canny splits the image into one stripe per thread and its hysteresis gives
+    other edge pixels with another number of stripes (measured: 30 of 4389 edge pixels
+    of a 1440x640 teach crop differ between 1 and 2 threads), so a model or an answer
+    would depend on the machine's core count.  Every other OpenCV call of the drip
+    pipeline gives the same bits with 1, 2, 3 and 8 threads
+    (``benchmarks/bench_drip_ab.py --check-cv-threads N``).  The thread count is set
+    back afterwards; a lock keeps two such calls from interleaving.  One thread costs
+    nothing here (the serial call took less CPU time than the two-stripe one on a 1/8
+    frame).  dx, dy : (H, W) int16 derivatives.  Returns (H, W) uint8 {0, 255}.
+    """
+    with _CV_THREADS:
+        n = cv2.getNumThreads()
+        if n == 1:
+            return cv2.Canny(dx, dy, lo, hi, L2gradient=True)
+        cv2.setNumThreads(1)
+        try:
+            return cv2.Canny(dx, dy, lo, hi, L2gradient=True)
+        finally:
+            cv2.setNumThreads(n)
 
 
 def vote_table(pts, dirs, angle_step_deg):
