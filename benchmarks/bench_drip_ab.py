@@ -20,7 +20,8 @@ The thread question: ``--new-cv-threads N`` runs the new version with
 thread policies are compared scene by scene; ``--check-cv-threads N`` runs every
 OpenCV call of both versions twice, with 1 and with N threads, on copies of the same
 arguments, and lists the functions whose outputs differ in any bit (slow; CPU times
-meaningless then).
+meaningless then; the scene renderer's in-place ``add``/``max`` (dst aliased to a source)
+and ``randn`` (the generator advances) are flagged by the double call itself).
 """
 
 from __future__ import annotations
