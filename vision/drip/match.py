@@ -277,9 +277,11 @@ def canny_serial(dx: np.ndarray, dy: np.ndarray, lo: float, hi: float) -> np.nda
 
     OpenCV's Canny splits the image into one stripe per thread and its hysteresis gives
     other edge pixels with another number of stripes (measured: 30 of 4389 edge pixels
-    of a 1440x640 teach crop differ between 1 and 2 threads), so a model or an answer
-    would depend on the machine's core count.  Every other OpenCV call of the drip
-    pipeline gives the same bits with 1, 2, 3 and 8 threads
+    of a 1440x640 teach crop differ between 1 and 2 threads), so an answer would depend
+    on the machine's core count.  Used by the judge (:func:`edge_pixels`); teach's own
+    Canny is not changed yet (it would change taught models: see docs/DRIP.md, Known
+    limits, Threads).  Every other OpenCV call of the drip pipeline gives the same bits
+    with 1, 2, 3 and 8 threads
     (``benchmarks/bench_drip_ab.py --check-cv-threads N``).  The thread count is set
     back afterwards; a lock keeps two such calls from interleaving.  One thread costs
     nothing here (the serial call took less CPU time than the two-stripe one on a 1/8

@@ -336,7 +336,7 @@ def _levels(can, part, cut, srange, lrange, small_c, rng) -> dict:
         bm = cv2.resize(body, (g.shape[1], g.shape[0]), interpolation=cv2.INTER_NEAREST)
         om = cv2.resize(outer, (g.shape[1], g.shape[0]), interpolation=cv2.INTER_NEAREST)
         lo = float(np.percentile(mag[bm > 0], 70 if lv == 0 else 45))
-        edges = M.canny_serial(dx.astype(np.int16), dy.astype(np.int16), 0.5 * lo, lo)
+        edges = cv2.Canny(dx.astype(np.int16), dy.astype(np.int16), 0.5 * lo, lo, L2gradient=True)
         ys, xs = np.nonzero((edges > 0) & (bm > 0))
         if len(xs) < 20:
             raise ImageError(f"too few edges on the part at pyramid level {lv}")
