@@ -66,10 +66,22 @@ SHORT_TUBE_FRAC = 0.6
 TIP_GUARD_PX = 12.0
 #: a tube lost short of its length at another part is assumed to go on beneath it
 ASSUME_LOST_TUBES = True
+#: an assumed dive (no image evidence) votes in full only when its trace falls short of
+#: the threshold by at least this (px x scale: one trace step, the length's quantum);
+#: less is within the noise of the rule and votes in proportion (alone: both lower)
+ASSUME_MARGIN_PX = 9.0
 #: where a part's own edges say one thing and the tube evidence the other, the edges decide
 EDGES_OVER_TUBES = True
 #: another part's edges exclude a point only where they run roughly parallel to it
 CROSSINGS = True
+#: a tube whose trace ends at another part is probed straight on over it (this far, px):
+#: where its walls run on sharp across the other part, it lies on that part
+PROBE_PX = 60.0
+#: a probe position is seen where a wall reads at least PROBE_SHARP (ratio to the taught
+#: wall strength x gain); the probe ends at PROBE_GAP_PX unseen in a row; it is kept when
+#: seen for PROBE_MIN_PX and when PROBE_POINTS of its wall points lie in another part
+PROBE_POINTS, PROBE_SHARP, PROBE_GAP_PX, PROBE_MIN_PX = 8, 0.7, 18.0, 18.0
+PROBE_TUBES = True
 CHAMBER_LABELS = (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER)
 
 
@@ -150,6 +162,8 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
     for side, t in enumerate(model.tubes):
         if t is None:
             continue
+        if PROBE_TUBES:
+            _probe_on_top(model, matches, image, fps, side)
         cand = []
         for i, m in enumerate(matches):
             tb = m.extra.get("tubes", [None, None])[side]
@@ -193,7 +207,7 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
         else:
             typical, short = 1.0, SHORT_TUBE_FRAC * t["length_px"]
         for i, j, tb, head in cand:
-            if tb.get("under") is not None:
+            if tb.get("under") is not None or tb.get("probed") == j:
                 continue
             centre = cont[(i, id(tb))]
             if not hidden_in(j, centre):
@@ -212,10 +226,84 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
                 if not fps[j].contains(centre[1:], "full").sum() >= 2:
                     continue
                 tb["assumed"] = True
+                # how far short of the threshold (px): the trace length moves in whole
+                # steps, so a shortfall under a step is within the noise of the rule
+                tb["shortfall_px"] = float(short * scale - length)
             tb["hidden"] = centre
             tb["under"] = j
             out.append((i, side, j))
     return out
+
+
+def _probe_on_top(model: DripModel, matches: list[Match], image: np.ndarray, fps: dict,
+                  side: int) -> set:
+    """Tubes whose trace stops at or before another part but run on *on top of* it.
+
+    The tracer correlates the taught cross-section, taken on the bare backlight; where a
+    tube crosses another part's chamber or tube the background under it changes and the
+    trace can stop at the other part's edge (or at once, when it starts across it),
+    although the tube's walls run on sharp and continuous: an upper wall is only dimmed
+    by what lies beneath and keeps its relative contrast.  Every tube of ``side`` whose
+    trace ends at its "tip" is probed straight on from there (its last heading, the
+    taught one when lost at once) for :data:`PROBE_PX`; the probe's wall points inside
+    another part j's footprint, not along j's own parallel edges, are measured like any
+    edge point, against the taught wall strength times the part's gain.  When
+    :data:`PROBE_POINTS` of them read a median of at least :data:`PROBE_SHARP`, the tube
+    lies on j: the probe, up to where it leaves j, is added to the tube (``probed`` = j),
+    so that the footprints intersect and the judge measures it there, and no dive under
+    j is assumed.  A probe that misses (a tube that ends there, curves away or goes
+    beneath j: no wall, or a blurred one) adds nothing.  Returns the (i, j) found."""
+    t = model.tubes[side]
+    found = set()
+    steps = np.arange(0, int(PROBE_PX // TB.STEP_PX) + 1) * TB.STEP_PX
+    for i, m in enumerate(matches):
+        tubes = m.extra.get("tubes")
+        tb = tubes[side] if tubes else None
+        if tb is None or tb["end"] != "tip" or tb.get("under") is not None or \
+                tb.get("probed") is not None or len(tb["centre"]) == 0 or i not in fps:
+            continue
+        c = tb["centre"]
+        if len(c) >= 2:
+            head = math.atan2(c[-1][1] - c[-2][1], c[-1][0] - c[-2][0])
+        else:
+            head = _tube_roots(model, m)[side][1]
+        probe = c[-1] + steps[:, None] * np.array([math.cos(head), math.sin(head)])
+        pts, dirs, arc = TB.tube_edges(probe, t["hw"])
+        if len(pts) == 0:
+            continue
+        ev = _evidence_points(model, m)
+        g = max(_gain(model, m, image, *ev, [f for k, f in fps.items() if k != i]), 1e-3)
+        r = SH.edge_strength(image, model.weights_rgb, pts, dirs) / (t["edge"] * g)
+        n = len(pts) // 2
+        # where along the probe at least one wall runs on sharp (the other may pass
+        # under something or along another part's edge)
+        seen = np.fmax(r[:n], r[n:2 * n]) >= PROBE_SHARP
+        gap = max(1, int(round(PROBE_GAP_PX / 3.0)))
+        run = np.convolve(~seen, np.ones(gap), "valid") >= gap     # `gap` unseen in a row
+        k_end = int(np.argmax(run)) if run.any() else n
+        if k_end == 0 or not seen[:k_end].any():
+            continue
+        reach = float(arc[int(np.flatnonzero(seen[:k_end]).max())])
+        if reach < PROBE_MIN_PX:
+            continue
+        keep = np.r_[arc[:n] <= reach, arc[n:2 * n] <= reach]
+        best, best_n = None, PROBE_POINTS - 1
+        for j, fp in fps.items():
+            if j != i:
+                nj = int(fp.contains(pts[keep], "full").sum())
+                if nj > best_n:
+                    best, best_n = j, nj
+        if best is None:
+            continue
+        ext = probe[1:int(reach // TB.STEP_PX) + 1]
+        if len(ext) == 0:
+            continue
+        tb["centre"] = np.vstack([c, ext])
+        tb["ncc"] = np.concatenate([np.asarray(tb["ncc"], np.float64), np.full(len(ext), np.nan)])
+        tb["probed"] = best
+        found.add((i, best))
+        log.debug("tube %d/%d seen for %.0f px on over part %d", i, side, reach, best)
+    return found
 
 
 def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
@@ -319,6 +407,18 @@ def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
         ev_k = _evidence_points(model, matches[k])
         fps[k].add_edges(ev_k[0], dirs=ev_k[1] if CROSSINGS else None)
     dives = trace_dives(model, matches, image, fps)
+    probed = [(i, tb["probed"]) for i, m in enumerate(matches)
+              for tb in m.extra.get("tubes", ()) if tb is not None and tb.get("probed") is not None]
+    if probed:
+        # a tube found running on over another part: its footprint reaches into it now
+        for i, j in probed:
+            fps[i] = Footprint(footprint_polys(model, matches[i]), inner_px=5)
+            ev_i = _evidence_points(model, matches[i])
+            fps[i].add_edges(ev_i[0], dirs=ev_i[1] if CROSSINGS else None)
+        for i, j in probed:
+            a, b = min(i, j), max(i, j)
+            npx = shared_px(footprint_polys(model, matches[a]), footprint_polys(model, matches[b]))
+            touching = [t for t in touching if (t[0], t[1]) != (a, b)] + [(a, b, npx)]
     if dives:
         for i, _, _ in dives:
             fps[i] = Footprint(footprint_polys(model, matches[i]), inner_px=5)
@@ -374,7 +474,15 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
     pairs, touching, fps, dives = find_pairs(model, matches, image, min_cover_px)
     if not pairs:
         return ["upper"] * n, score, details
-    dive_set = {(i, j) for i, _, j in dives}
+    dive_w = {}
+    for i, side, j in dives:
+        tb = matches[i].extra["tubes"][side]
+        w = 0.5
+        if tb.get("assumed") and ASSUME_MARGIN_PX:
+            margin = ASSUME_MARGIN_PX * matches[i].extra["frame"].scale
+            w = 0.5 * min(1.0, max(0.0, tb.get("shortfall_px", margin)) / margin)
+        dive_w[(i, j)] = max(dive_w.get((i, j), 0.0), w)
+    dive_set = set(dive_w)
     involved = sorted({k for i, j, _ in pairs for k in (i, j)})
     nbrs = {k: set() for k in involved}
     for i, j, _ in touching:
@@ -455,8 +563,8 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         edges_say = (v_i > v_j) if EDGES_OVER_TUBES and (v_i > 0) != (v_j > 0) else None
         v_j += tube_vote if ti >= 2 else 0.0          # i's tube lies on j
         v_i += tube_vote if tj >= 2 else 0.0
-        v_i += 0.5 if di else 0.0               # i's tube goes under j
-        v_j += 0.5 if dj else 0.0
+        v_i += dive_w.get((i, j), 0.0)          # i's tube goes under j
+        v_j += dive_w.get((j, i), 0.0)
         verdict, conf = None, 0.0    # True: i lower, False: j lower, "both", "none"
         ratio_decides = mi is not None and mj is not None and max(mi, mj) >= 0.15 and \
             max(mi, mj) / max(min(mi, mj), 1e-3) >= decisive

@@ -81,6 +81,18 @@ def _extend_chambers(cols: np.ndarray, small, large):
     return (int(s0), int(s1)), (int(l0), int(l1))
 
 
+def _width_profile(part: np.ndarray) -> np.ndarray:
+    """(W,) float width of the part mask per teach-window column: the span from its first
+    to its last row.  A clear chamber whose interior the binarisation leaves out (only
+    its dotted or thin outline is darker than the backlight, the hole is not closed) is
+    as wide as its outline; for a solid mask the span is the pixel count."""
+    on = part > 0
+    any_ = on.any(0)
+    first = np.where(any_, np.argmax(on, 0), 0)
+    last = np.where(any_, part.shape[0] - 1 - np.argmax(on[::-1], 0), -1)
+    return np.where(any_, last - first + 1, 0).astype(float)
+
+
 def _find_chambers(cols: np.ndarray, frac: float):
     """The two chambers from the width profile along the axis (teach-window columns).
 
@@ -248,7 +260,7 @@ def teach_drip(image: np.ndarray, grasp_xy, angle_deg: float, roi=None,
     if not (0 <= gx < w and 0 <= gy < h) or not math.isfinite(angle_deg):
         raise ImageError(f"grasp point ({gx:.1f}, {gy:.1f}) is outside the {w}x{h} image")
     can, part = _part_mask(gray, (gx, gy), angle_deg, roi)
-    cols = part.sum(0).astype(float)
+    cols = _width_profile(part)
     small, large = _find_chambers(cols, P["chamber_width_frac"])
     su0, su1 = small[0] - HU, small[1] - HU
     lu0, lu1 = large[0] - HU, large[1] - HU
