@@ -410,6 +410,9 @@ def main(argv=None) -> int:
     ap.add_argument("--records", default=None, type=Path,
                     help="also write every image's record as JSON lines here")
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--from-records", nargs="+", type=Path, default=None, metavar="FILE",
+                    help="judge nothing: report the records of earlier runs (--records files, "
+                         "e.g. one per family run in parallel), families in file order")
     args = ap.parse_args(argv)
     fams = [f.strip() for f in args.family.split(",") if f.strip()]
     bad = set(fams) - {"lighting", "random", "heldout", "validation"}
@@ -430,8 +433,19 @@ def main(argv=None) -> int:
         print(msg, file=sys.stderr, flush=True)
     load0 = os.getloadavg()[0]
     results, allrecs = {}, {}
+    if args.from_records:
+        fams = []
+        for path in args.from_records:
+            for line in path.read_text("utf-8").splitlines():
+                r = json.loads(line)
+                fam = r.pop("family")
+                if fam not in allrecs:
+                    fams.append(fam)
+                allrecs.setdefault(fam, []).append(r)
     for fam in fams:
-        if fam == "lighting":
+        if fam in allrecs:
+            recs = allrecs[fam]
+        elif fam == "lighting":
             recs = family_lighting(n, args.seed, log)
         elif fam == "random":
             recs = family_random(nd, ns, args.seed, log)
@@ -447,6 +461,10 @@ def main(argv=None) -> int:
         results[fam] = (per, tot)
         allrecs[fam] = recs
     notes = ""
+    if args.from_records:
+        notes += ("Reported from the records of earlier runs (" + ", ".join(
+            str(x) for x in args.from_records) + "); the load figures above are this "
+            "report's, see the runs' own. ")
     for fam, (_, tot) in results.items():
         if tot.get("teach_failed"):
             notes += f"{fam}: {tot['teach_failed']} design(s) could not be taught (excluded). "

@@ -70,6 +70,9 @@ ASSUME_LOST_TUBES = True
 #: the threshold by at least this (px x scale: one trace step, the length's quantum);
 #: less is within the noise of the rule and votes in proportion (alone: both lower)
 ASSUME_MARGIN_PX = 9.0
+#: a contact under 2 x MIN_COVER_PX where nothing is measurable: True, they touch (both
+#: stay pickable); False, both lower (nothing says which, never offer an uncertain part)
+UNMEASURED_TOUCH = True
 #: where a part's own edges say one thing and the tube evidence the other, the edges decide
 EDGES_OVER_TUBES = True
 #: another part's edges exclude a point only where they run roughly parallel to it
@@ -591,7 +594,7 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
                 verdict, conf = "both", 0.0
         elif ratio_decides:
             verdict, conf = mi < mj, 0.3
-        elif mi is None and mj is None and npx < 2 * min_cover_px:
+        elif mi is None and mj is None and npx < 2 * min_cover_px and UNMEASURED_TOUCH:
             verdict = "none"        # nothing measurable on a small contact: they touch
         else:
             verdict = "both"
