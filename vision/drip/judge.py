@@ -69,7 +69,7 @@ ASSUME_LOST_TUBES = True
 #: an assumed dive (no image evidence) votes in full only when its trace falls short of
 #: the threshold by at least this (px x scale: one trace step, the length's quantum);
 #: less is within the noise of the rule and votes in proportion (alone: both lower)
-ASSUME_MARGIN_PX = 9.0
+ASSUME_MARGIN_PX = 0.0
 #: a contact under 2 x MIN_COVER_PX where nothing is measurable: True, they touch (both
 #: stay pickable); False, both lower (nothing says which, never offer an uncertain part)
 UNMEASURED_TOUCH = True
@@ -80,10 +80,9 @@ CROSSINGS = True
 #: a tube whose trace ends at another part is probed straight on over it (this far, px):
 #: where its walls run on sharp across the other part, it lies on that part
 PROBE_PX = 60.0
-#: a probe position is seen where a wall reads at least PROBE_SHARP (ratio to the taught
-#: wall strength x gain); the probe ends at PROBE_GAP_PX unseen in a row; it is kept when
-#: seen for PROBE_MIN_PX and when PROBE_POINTS of its wall points lie in another part
-PROBE_POINTS, PROBE_SHARP, PROBE_GAP_PX, PROBE_MIN_PX = 8, 0.7, 18.0, 18.0
+#: wall points of a probe inside the other part (not along its parallel edges) needed, and
+#: their median ratio (to the taught wall strength x gain) that says "on top"
+PROBE_POINTS, PROBE_SHARP = 8, 0.7
 PROBE_TUBES = True
 CHAMBER_LABELS = (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER)
 
@@ -271,41 +270,40 @@ def _probe_on_top(model: DripModel, matches: list[Match], image: np.ndarray, fps
         else:
             head = _tube_roots(model, m)[side][1]
         probe = c[-1] + steps[:, None] * np.array([math.cos(head), math.sin(head)])
-        pts, dirs, arc = TB.tube_edges(probe, t["hw"])
+        pts, dirs, _ = TB.tube_edges(probe, t["hw"])
         if len(pts) == 0:
             continue
-        ev = _evidence_points(model, m)
-        g = max(_gain(model, m, image, *ev, [f for k, f in fps.items() if k != i]), 1e-3)
-        r = SH.edge_strength(image, model.weights_rgb, pts, dirs) / (t["edge"] * g)
-        n = len(pts) // 2
-        # where along the probe at least one wall runs on sharp (the other may pass
-        # under something or along another part's edge)
-        seen = np.fmax(r[:n], r[n:2 * n]) >= PROBE_SHARP
-        gap = max(1, int(round(PROBE_GAP_PX / 3.0)))
-        run = np.convolve(~seen, np.ones(gap), "valid") >= gap     # `gap` unseen in a row
-        k_end = int(np.argmax(run)) if run.any() else n
-        if k_end == 0 or not seen[:k_end].any():
-            continue
-        reach = float(arc[int(np.flatnonzero(seen[:k_end]).max())])
-        if reach < PROBE_MIN_PX:
-            continue
-        keep = np.r_[arc[:n] <= reach, arc[n:2 * n] <= reach]
-        best, best_n = None, PROBE_POINTS - 1
+        g = None
         for j, fp in fps.items():
-            if j != i:
-                nj = int(fp.contains(pts[keep], "full").sum())
-                if nj > best_n:
-                    best, best_n = j, nj
-        if best is None:
-            continue
-        ext = probe[1:int(reach // TB.STEP_PX) + 1]
-        if len(ext) == 0:
-            continue
-        tb["centre"] = np.vstack([c, ext])
-        tb["ncc"] = np.concatenate([np.asarray(tb["ncc"], np.float64), np.full(len(ext), np.nan)])
-        tb["probed"] = best
-        found.add((i, best))
-        log.debug("tube %d/%d seen for %.0f px on over part %d", i, side, reach, best)
+            if j == i:
+                continue
+            sel = fp.contains(pts, "inner")
+            if sel.sum() < PROBE_POINTS:
+                continue
+            sel &= ~fp.parallel(pts, dirs)      # not where j's own edge would be measured
+            if sel.sum() < PROBE_POINTS:
+                continue
+            if g is None:
+                ev = _evidence_points(model, m)
+                g = max(_gain(model, m, image, *ev, [f for k, f in fps.items() if k != i]),
+                        1e-3)
+            r = SH.edge_strength(image, model.weights_rgb, pts[sel], dirs[sel]) / (t["edge"] * g)
+            r = r[np.isfinite(r)]
+            if len(r) < PROBE_POINTS or float(np.median(r)) < PROBE_SHARP:
+                continue
+            inside = np.flatnonzero(fp.contains(probe, "full"))
+            stop = min(len(probe), int(inside.max()) + 2) if len(inside) else len(probe)
+            ext = probe[1:stop]
+            if len(ext) == 0:
+                continue
+            tb["centre"] = np.vstack([c, ext])
+            tb["ncc"] = np.concatenate([np.asarray(tb["ncc"], np.float64),
+                                        np.full(len(ext), np.nan)])
+            tb["probed"] = j
+            found.add((i, j))
+            log.debug("tube %d/%d probed on top of part %d (median %.2f of %d)", i, side, j,
+                      float(np.median(r)), len(r))
+            break
     return found
 
 

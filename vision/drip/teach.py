@@ -260,8 +260,15 @@ def teach_drip(image: np.ndarray, grasp_xy, angle_deg: float, roi=None,
     if not (0 <= gx < w and 0 <= gy < h) or not math.isfinite(angle_deg):
         raise ImageError(f"grasp point ({gx:.1f}, {gy:.1f}) is outside the {w}x{h} image")
     can, part = _part_mask(gray, (gx, gy), angle_deg, roi)
-    cols = _width_profile(part)
-    small, large = _find_chambers(cols, P["chamber_width_frac"])
+    cols = part.sum(0).astype(float)
+    try:
+        small, large = _find_chambers(cols, P["chamber_width_frac"])
+    except ImageError as exc:
+        if "not inside a chamber" not in str(exc):
+            raise
+        # a clear chamber whose interior the binarisation left out: its outline's span
+        cols = _width_profile(part)
+        small, large = _find_chambers(cols, P["chamber_width_frac"])
     su0, su1 = small[0] - HU, small[1] - HU
     lu0, lu1 = large[0] - HU, large[1] - HU
     ys, _ = np.nonzero(part[:, small[0]:small[1] + 1])
