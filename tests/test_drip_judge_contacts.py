@@ -1,6 +1,7 @@
-"""Layer judge on contacts the tube tracer does not follow: a tube that starts across
-another part's chamber is lost by the tracer (its taught cross-section was taken on the
-bare backlight), yet its walls run on sharp over the chamber it lies on."""
+"""Layer judge where the tube tracer stops: a tube that starts across another part's
+chamber is lost by the tracer (its taught cross-section was taken on the bare backlight),
+yet its walls run on sharp over the chamber it lies on; probed straight on, they show it
+on top, and the tube then goes on beneath the next part."""
 
 from __future__ import annotations
 
@@ -12,30 +13,31 @@ from drip_fixtures import model  # noqa: F401 (shared fixture)
 from vision.drip import judge_drip
 
 
-def _tube_along_a_chamber_scene():
-    # the upper part's large-side tube starts at the edge of the lower part's small
-    # chamber and runs along over its top (a dev draw of the lighting family)
-    upper = DripPartSpec(1411.16, 1156.59, 26.834, z=2, bend_deg=-0.007,
-                         end_bend_deg=(-30.99, 1.806), scale=0.9922)
-    lower = DripPartSpec(1288.99, 1224.03, -175.392, z=1, bend_deg=-0.209,
-                         end_bend_deg=(-34.71, -18.93), scale=1.0025)
-    return DripScene(parts=[upper, lower], lighting="medium", seed=391929308)
+def _tube_across_a_chamber_scene():
+    # a dev draw of the lighting family (seed 2024, image 44), three of its parts: the
+    # middle part's small-side tube starts on top of the first part's chamber and runs
+    # on beneath the third part's chamber
+    middle = DripPartSpec(1490.87, 313.03, 43.063, z=3, bend_deg=3.342,
+                          end_bend_deg=(14.125, 0.232), scale=0.96824)
+    below = DripPartSpec(1557.55, 316.27, -108.524, z=2, bend_deg=-1.866,
+                         end_bend_deg=(15.607, 28.254), scale=1.01672)
+    top = DripPartSpec(1620.03, 393.41, -78.759, z=4, bend_deg=-2.393,
+                       end_bend_deg=(-29.548, -24.283), scale=1.01513)
+    return DripScene(parts=[middle, below, top], lighting="low", seed=558899955)
 
 
-def _layers(res, sc):
-    out = []
-    for t in truth(sc):
+def test_a_tube_lost_across_a_chamber_is_probed_on_top_of_it(model):
+    # without the probe (judge.PROBE_TUBES = False) the middle part was offered as upper:
+    # its tube was assumed to dive under the chamber it visibly lies on
+    sc = _tube_across_a_chamber_scene()
+    tr = truth(sc)
+    assert [t["layer"] for t in tr] == ["lower", "lower", "upper"]
+    res = judge_drip(model, render_drip_scene(sc))
+    got = []
+    for t in tr:
         p = min(res.parts, key=lambda q: math.hypot(q.x - t["x"], q.y - t["y"]))
         assert math.hypot(p.x - t["x"], p.y - t["y"]) < 5
-        out.append((t["layer"], p.layer))
-    return out
-
-
-def test_a_tube_lost_across_a_chamber_is_probed_and_its_chamber_is_lower(model):
-    # without the probe (judge.PROBE_TUBES = False) both parts were judged upper here
-    sc = _tube_along_a_chamber_scene()
-    assert [t["layer"] for t in truth(sc)] == ["upper", "lower"]
-    res = judge_drip(model, render_drip_scene(sc))
-    assert [p for _, p in _layers(res, sc)] == ["upper", "lower"]
+        got.append(p.layer)
+    assert got == ["lower", "lower", "upper"]
     tubes = [tb for m in res.matches for tb in m.extra.get("tubes", ()) if tb is not None]
     assert any(tb.get("probed") is not None for tb in tubes)
