@@ -231,6 +231,8 @@ def iter_random_family(n_designs: int, n_scenes: int, seed: int):
             model, _ = teach_design(rng, design)
         except CellError as exc:   # a design that cannot be taught is a finding, not a crash
             yield k, design, str(exc), None
+            for s in range(n_scenes):   # drawn all the same: the scenes must not depend on
+                family_scene(rng, design, LIGHTS[s % 3])    # the code under test
             continue
         for s in range(n_scenes):
             yield k, design, model, family_scene(rng, design, LIGHTS[s % 3])
@@ -265,9 +267,13 @@ def family_heldout(n_designs: int, n_scenes: int, seed: int, log=print):
         except CellError as exc:   # a design that cannot be taught is a finding, not a crash
             log(f"heldout design {k}: teach failed: {exc}")
             recs.append(dict(teach_failed=str(exc), design=k))
-            continue
+            model = None
         for s in range(n_scenes):
+            # drawn also for a design that failed to teach: the family's scenes must not
+            # depend on the code under test
             sc = heldout_scene(rng, design, LIGHTS[s % 3])
+            if model is None:
+                continue
             r = judge_image(model, render_heldout(sc), heldout_truth(sc), sc.lighting)
             r["design"] = k
             recs.append(r)
