@@ -11,6 +11,7 @@ from mocks.drip_part import DripPartSpec
 from mocks.drip_scene import DripScene, render_drip_scene, truth
 from drip_fixtures import model  # noqa: F401 (shared fixture)
 from vision.drip import judge_drip
+import vision.drip.judge as J
 
 
 def _tube_across_a_chamber_scene():
@@ -26,9 +27,11 @@ def _tube_across_a_chamber_scene():
     return DripScene(parts=[middle, below, top], lighting="low", seed=558899955)
 
 
-def test_a_tube_lost_across_a_chamber_is_probed_on_top_of_it(model):
-    # without the probe (judge.PROBE_TUBES = False) the middle part was offered as upper:
-    # its tube was assumed to dive under the chamber it visibly lies on
+def test_a_tube_lost_across_a_chamber_is_probed_on_top_of_it(model, monkeypatch):
+    # the probe is an option (off by default: measured 4 images better, 6 worse over the
+    # families, docs/DRIP.md); without it the middle part here is offered as upper, its
+    # tube assumed to dive under the chamber it visibly lies on
+    monkeypatch.setattr(J, "PROBE_TUBES", True)
     sc = _tube_across_a_chamber_scene()
     tr = truth(sc)
     assert [t["layer"] for t in tr] == ["lower", "lower", "upper"]

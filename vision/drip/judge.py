@@ -83,7 +83,9 @@ PROBE_PX = 60.0
 #: wall points of a probe inside the other part (not along its parallel edges) needed, and
 #: their median ratio (to the taught wall strength x gain) that says "on top"
 PROBE_POINTS, PROBE_SHARP = 8, 0.7
-PROBE_TUBES = True
+#: off by default: measured against the judge without it (bench_drip --n 150, seed 2024)
+#: lighting 2 images better / 0 worse, held-out 2 / 0, randomized 0 / 6 (docs/DRIP.md)
+PROBE_TUBES = False
 CHAMBER_LABELS = (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER)
 
 
