@@ -67,8 +67,9 @@ TIP_GUARD_PX = 12.0
 #: a tube lost short of its length at another part is assumed to go on beneath it
 ASSUME_LOST_TUBES = True
 #: an assumed dive (no image evidence) votes in full only when its trace falls short of
-#: the threshold by at least this (px x scale: one trace step, the length's quantum);
-#: less is within the noise of the rule and votes in proportion (alone: both lower)
+#: the threshold by at least this (px x scale; 9 = one trace step, the length's quantum);
+#: less is within the noise of the rule and votes in proportion (alone: both lower).
+#: 0 = off (the default: not measured on its own, docs/DRIP.md)
 ASSUME_MARGIN_PX = 0.0
 #: a contact under 2 x MIN_COVER_PX where nothing is measurable: True, they touch (both
 #: stay pickable); False, both lower (nothing says which, never offer an uncertain part)
