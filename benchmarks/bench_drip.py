@@ -231,6 +231,8 @@ def iter_random_family(n_designs: int, n_scenes: int, seed: int):
             model, _ = teach_design(rng, design)
         except CellError as exc:   # a design that cannot be taught is a finding, not a crash
             yield k, design, str(exc), None
+            for s in range(n_scenes):   # drawn all the same: the scenes must not depend on
+                family_scene(rng, design, LIGHTS[s % 3])    # the code under test
             continue
         for s in range(n_scenes):
             yield k, design, model, family_scene(rng, design, LIGHTS[s % 3])
@@ -265,9 +267,13 @@ def family_heldout(n_designs: int, n_scenes: int, seed: int, log=print):
         except CellError as exc:   # a design that cannot be taught is a finding, not a crash
             log(f"heldout design {k}: teach failed: {exc}")
             recs.append(dict(teach_failed=str(exc), design=k))
-            continue
+            model = None
         for s in range(n_scenes):
+            # drawn also for a design that failed to teach: the family's scenes must not
+            # depend on the code under test
             sc = heldout_scene(rng, design, LIGHTS[s % 3])
+            if model is None:
+                continue
             r = judge_image(model, render_heldout(sc), heldout_truth(sc), sc.lighting)
             r["design"] = k
             recs.append(r)
@@ -410,6 +416,9 @@ def main(argv=None) -> int:
     ap.add_argument("--records", default=None, type=Path,
                     help="also write every image's record as JSON lines here")
     ap.add_argument("--no-write", action="store_true", help="print only")
+    ap.add_argument("--from-records", nargs="+", type=Path, default=None, metavar="FILE",
+                    help="judge nothing: report the records of earlier runs (--records files, "
+                         "e.g. one per family run in parallel), families in file order")
     args = ap.parse_args(argv)
     fams = [f.strip() for f in args.family.split(",") if f.strip()]
     bad = set(fams) - {"lighting", "random", "heldout", "validation"}
@@ -430,8 +439,19 @@ def main(argv=None) -> int:
         print(msg, file=sys.stderr, flush=True)
     load0 = os.getloadavg()[0]
     results, allrecs = {}, {}
+    if args.from_records:
+        fams = []
+        for path in args.from_records:
+            for line in path.read_text("utf-8").splitlines():
+                r = json.loads(line)
+                fam = r.pop("family")
+                if fam not in allrecs:
+                    fams.append(fam)
+                allrecs.setdefault(fam, []).append(r)
     for fam in fams:
-        if fam == "lighting":
+        if fam in allrecs:
+            recs = allrecs[fam]
+        elif fam == "lighting":
             recs = family_lighting(n, args.seed, log)
         elif fam == "random":
             recs = family_random(nd, ns, args.seed, log)
@@ -447,6 +467,10 @@ def main(argv=None) -> int:
         results[fam] = (per, tot)
         allrecs[fam] = recs
     notes = ""
+    if args.from_records:
+        notes += ("Reported from the records of earlier runs (" + ", ".join(
+            str(x) for x in args.from_records) + "); the load figures above are this "
+            "report's, see the runs' own. ")
     for fam, (_, tot) in results.items():
         if tot.get("teach_failed"):
             notes += f"{fam}: {tot['teach_failed']} design(s) could not be taught (excluded). "
