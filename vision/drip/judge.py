@@ -189,8 +189,8 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
     for side, t in enumerate(model.tubes):
         if t is None:
             continue
-        if PROBE_TUBES:
-            _probe_on_top(model, matches, image, fps, side)
+        if PROBE_TUBES and _probe_on_top(model, matches, image, fps, side):
+            near_end = _near_ends(matches, fps)     # the probed tubes end further on
         cand = []
         for i, m in enumerate(matches):
             tb = m.extra.get("tubes", [None, None])[side]
