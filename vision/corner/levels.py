@@ -132,9 +132,13 @@ def _coarse(model, img_l, lev, angles_deg, polarity, n_cand, thr):
         a = math.radians(a_deg)
         q = np.rint(pts @ _rot(a).T).astype(np.int32)
         bins = np.rint((phi + a) / period * nb).astype(np.int32) % nb
-        key = np.unique(np.stack([bins, q[:, 1], q[:, 0]], 1), axis=0)
+        # the distinct (bin, dy, dx) in lexicographic order (as np.unique(..., axis=0) gives
+        # them, ten times faster): one int64 code per point, |dx|, |dy| < P
+        span = 2 * P + 1
+        code = np.unique((bins.astype(np.int64) * span + (q[:, 1] + P)) * span + (q[:, 0] + P))
+        key = np.stack([code // (span * span), code // span % span - P, code % span - P], 1)
         acc.fill(0.0)
-        for b, dy, dx in key:
+        for b, dy, dx in key.tolist():     # plain ints: numpy scalars make slicing slow
             np.add(acc, maps[b, P + dy:P + dy + H, P + dx:P + dx + W], out=acc)
         if polarity == "ignore_global_polarity":
             np.abs(acc, out=acc)
@@ -148,7 +152,11 @@ def _coarse(model, img_l, lev, angles_deg, polarity, n_cand, thr):
         idx = np.flatnonzero(pk)           # row-major, as np.nonzero; flat gathers are cheaper
         if len(idx):
             vals = acc.ravel().take(idx)
-            top = np.argsort(-vals)[:n_cand]
+            if len(vals) > 4 * n_cand:   # the n_cand best without sorting them all
+                part = np.argpartition(-vals, n_cand - 1)[:n_cand]
+                top = part[np.argsort(-vals[part])]
+            else:
+                top = np.argsort(-vals)[:n_cand]
             per_angle += [(float(vals[i]), int(idx[i] % W), int(idx[i] // W), k) for i in top]
     peaks = (best >= cv2.dilate(best, np.ones((3, 3), np.uint8))) & (best >= thr)
     ys, xs = np.nonzero(peaks)
@@ -229,8 +237,16 @@ class _Roi:
         rs = [_rot(math.radians(a_deg)) for a_deg in angles_deg]
         q = np.stack([pts @ R.T for R in rs])            # (A, N, 2)
         d = np.stack([dirs @ R.T for R in rs])
-        px = np.rint(q[:, None, :, 0] + (xs - self.x0)[None, :, None]).astype(np.int32)
-        py = np.rint(q[:, None, :, 1] + (ys - self.y0)[None, :, None]).astype(np.int32)
+        if len(xs) > 4:
+            # a refinement's grid has few distinct x and y: each point rounded once per
+            # distinct offset (the same float32 sums as per pose), then spread over the grid
+            ux_, ix = np.unique(xs - self.x0, return_inverse=True)
+            uy_, iy = np.unique(ys - self.y0, return_inverse=True)
+            px = np.rint(q[:, None, :, 0] + ux_[None, :, None]).astype(np.int32)[:, ix.ravel()]
+            py = np.rint(q[:, None, :, 1] + uy_[None, :, None]).astype(np.int32)[:, iy.ravel()]
+        else:
+            px = np.rint(q[:, None, :, 0] + (xs - self.x0)[None, :, None]).astype(np.int32)
+            py = np.rint(q[:, None, :, 1] + (ys - self.y0)[None, :, None]).astype(np.int32)
         # 0 <= p < size as one unsigned comparison (a negative int32 is a large uint32)
         inside = (px.view(np.uint32) < self.w) & (py.view(np.uint32) < self.h)
         flat = py * self.w + px  # one flat gather per map is cheaper than 2-D fancy indexing
