@@ -48,7 +48,7 @@ def unit_gradients(img_l: np.ndarray, thr: float) -> tuple[np.ndarray, np.ndarra
     lm = cv2.dilate(mag, np.ones((3, 3), np.uint8))
     with np.errstate(divide="ignore"):
         inv = 1.0 / lm
-    inv[mag < thr] = 0.0
+    np.copyto(inv, 0.0, where=mag < thr)   # as inv[mag < thr] = 0, without the gather
     return gx * inv, gy * inv
 
 

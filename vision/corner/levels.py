@@ -52,7 +52,7 @@ def _unit(gx, gy, thr):
     lm = cv2.dilate(mag, _RIDGE)
     with np.errstate(divide="ignore"):
         inv = 1.0 / lm                      # a plain division and a mask: faster than where=
-    inv[mag < thr] = 0.0
+    np.copyto(inv, 0.0, where=mag < thr)   # as inv[mag < thr] = 0, without the gather
     return gx * inv, gy * inv
 
 

@@ -369,6 +369,10 @@ def find_corners(model: CornerModel, image, angle_range_deg=(-10.0, 10.0),
         near = model.interior_px[0] + slack if model.has_arms else None
         ranked = []
         for (x, y, a, f) in cs:
+            # U <= F (S <= 1): a maximum whose shape score is below the n-th best hybrid
+            # score so far cannot enter the n best; its plate score is not needed
+            if len(ranked) >= n and _hybrid(f, 1.0, lam) < sorted(r[0] for r in ranked)[-n]:
+                continue
             xf, yf = _from_level(x, L), _from_level(y, L)
             s = _surface(model, gray, ppyr, xf, yf, a, sn, near, first_level=1)[0]
             ranked.append((_hybrid(f, s, lam), x, y, a, f))
