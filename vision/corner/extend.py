@@ -82,7 +82,8 @@ def segment_scores(ux, uy, p0, e, n, t0: float, t1: float) -> np.ndarray:
     P = (p0[None, :] + t[:, None] * e[None, :])[None, :, :] + off[:, None, None] * n[None, None, :]
     xi = np.clip(np.rint((P[..., 0] + 0.5) / f - 0.5).astype(int), 0, w - 1)
     yi = np.clip(np.rint((P[..., 1] + 0.5) / f - 0.5).astype(int), 0, h - 1)
-    c = ux[yi, xi] * n[0] + uy[yi, xi] * n[1]
+    flat = yi * w + xi               # one flat gather per map: cheaper than 2-D fancy indexing
+    c = ux.ravel().take(flat) * n[0] + uy.ravel().take(flat) * n[1]
     return np.abs(c.reshape(3, nseg, -1).mean(2)).max(0)
 
 
@@ -139,7 +140,7 @@ def _side_levels(img_l, p0, e, n, t0: float, t1: float, nseg: int):
     P = np.concatenate([P, P - (2.0 * SIDE_PX) * n[None, :]])       # +n side, then -n side
     xi = np.clip(((P[:, 0] + 0.5) / f - 0.5).round().astype(np.intp), 0, w - 1)
     yi = np.clip(((P[:, 1] + 0.5) / f - 0.5).round().astype(np.intp), 0, h - 1)
-    v = img_l[yi, xi].astype(np.float64).reshape(2, max(nseg, 1), -1).mean(2)
+    v = img_l.ravel().take(yi * w + xi).astype(np.float64).reshape(2, max(nseg, 1), -1).mean(2)
     return v[0], v[1]
 
 

@@ -113,7 +113,8 @@ def region_energy(pyr, origin, e1, e2, a0: float, a1: float, levels, want_sigma:
         r = n - 1
         cqx = (m02, r * m00 + m02, r * m01 + m02, r * m00 + r * m01 + m02)
         cqy = (m12, r * m10 + m12, r * m11 + m12, r * m10 + r * m11 + m12)
-        if min(cqx) > 0.5 and max(cqx) < w - 1.5 and min(cqy) > 0.5 and max(cqy) < h - 1.5:
+        whole = min(cqx) > 0.5 and max(cqx) < w - 1.5 and min(cqy) > 0.5 and max(cqy) < h - 1.5
+        if whole:
             ok = np.ones((n, n), np.float32)
         else:
             jj = np.arange(n, dtype=np.float32)
@@ -128,7 +129,11 @@ def region_energy(pyr, origin, e1, e2, a0: float, a1: float, levels, want_sigma:
         if cnt < 16:
             continue
         lap = cv2.filter2D(patch, cv2.CV_32F, _LAP)
-        e2_ = lap * lap * ok
+        e2_ = lap * lap
+        if whole:            # ok is 1 but on the border: the same numbers as e2_ * ok
+            e2_[0, :] = e2_[-1, :] = e2_[:, 0] = e2_[:, -1] = 0.0
+        else:
+            e2_ *= ok
         out["energy"][k] = float(e2_.sum(dtype=np.float64) / cnt)
         out["count"][k] = cnt
         if want_sigma and k == 0:
