@@ -47,12 +47,13 @@ def estimate_noise(gray: np.ndarray, n_side: int = 8, block_px: int = 48) -> flo
     bs = int(min(block_px, h // 3, w // 3))
     if bs < 8:
         return 0.0
-    vals = []
-    for yy in np.linspace(0, h - bs, n_side).astype(int):
-        for xx in np.linspace(0, w - bs, n_side).astype(int):
-            b = gray[yy:yy + bs, xx:xx + bs].astype(np.float32)
-            r = cv2.filter2D(b, -1, _IMMERKAER)[1:-1, 1:-1]
-            vals.append(float(np.mean(np.abs(r))))
+    ys = np.linspace(0, h - bs, n_side).astype(int).tolist()
+    xs = np.linspace(0, w - bs, n_side).astype(int).tolist()
+    # the blocks stacked into one column, filtered at once: a 3x3 filter's response inside
+    # a block uses that block's pixels only, row by row as for the block alone
+    col = np.concatenate([gray[yy:yy + bs, xx:xx + bs] for yy in ys for xx in xs]).astype(np.float32)
+    resp = cv2.filter2D(col, -1, _IMMERKAER)
+    vals = [float(np.mean(np.abs(resp[k * bs + 1:(k + 1) * bs - 1, 1:-1]))) for k in range(len(ys) * len(xs))]
     return float(np.median(vals)) * math.sqrt(math.pi / 2.0) / 6.0
 
 
