@@ -137,7 +137,6 @@ def main(argv=None) -> int:
     if prof is not None:
         pstats.Stats(prof).sort_stats("tottime").print_stats(30)
         pstats.Stats(prof).sort_stats("cumulative").print_stats(40)
-        pstats.Stats(prof).sort_stats("tottime").print_callers("GaussianBlur|resize|argsort")
     return 0
 
 
