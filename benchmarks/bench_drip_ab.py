@@ -27,22 +27,19 @@ and ``randn`` (the generator advances) are flagged by the double call itself).
 from __future__ import annotations
 
 import argparse
-import importlib
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks import ab
 from benchmarks.bench_drip import LIGHTS, design_teach_scene, load_validation, read_image
 from mocks.drip_heldout import (heldout_scene, heldout_teach_scene, heldout_truth,
                                 random_heldout_design, render_heldout)
 from mocks.drip_part import random_design
 from mocks.drip_scene import family_scene, random_drip_scene, render_drip_scene, teach_scene
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def scenes(validation_dir: Path | None):
@@ -81,16 +78,7 @@ def scenes(validation_dir: Path | None):
 
 def old_package(ref: str, where: Path):
     """``vision_old.drip`` from ``git archive ref vision/drip``."""
-    pkg = where / "vision_old"
-    pkg.mkdir(parents=True)
-    arc = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "vision/drip"],
-                         check=True, capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(pkg), "--strip-components=1"], input=arc, check=True)
-    (pkg / "__init__.py").write_text("")
-    for f in (pkg / "drip").glob("*.py"):
-        f.write_text(f.read_text("utf-8").replace("vision.drip", "vision_old.drip"), "utf-8")
-    sys.path.insert(0, str(where))
-    return importlib.import_module("vision_old.drip")
+    return ab.old_package(ref, where, ["vision/drip"], ["drip"], "drip")
 
 
 def answers(res):
@@ -176,14 +164,7 @@ def main(argv=None) -> int:
                 fams.append(fam)
                 if answers(got["old"]) != answers(got["new"]):
                     differ.add(i)
-    o, n, f = np.array(cpu["old"]), np.array(cpu["new"]), np.array(fams)
-    print(f"{len(sc)} scenes x {a.reps}; scenes whose answers differ in any bit: "
-          f"{len(differ)} {sorted(differ)}")
-    print(f"CPU ms median old {np.median(o):.1f} new {np.median(n):.1f}; mean old {o.mean():.1f} "
-          f"new {n.mean():.1f}; median of new/old per scene {np.median(n / o):.3f}")
-    for fam in dict.fromkeys(fams):
-        s = f == fam
-        print(f"  {fam}: old {np.median(o[s]):.1f} new {np.median(n[s]):.1f} ms")
+    ab.print_summary(cpu["old"], cpu["new"], fams, len(sc), a.reps, differ)
     if a.new_cv_threads is not None:
         print(f"OpenCV threads: old {cv_default}, new {a.new_cv_threads}")
     if checked is not None:

@@ -20,35 +20,21 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import importlib
 import pstats
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 
-from benchmarks import corner_families as cf
+from benchmarks import ab, corner_families as cf
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def old_package(ref: str, where: Path):
     """``vision_old.corner`` from ``git archive ref vision/corner vision/gradient.py``."""
-    pkg = where / "vision_old"
-    pkg.mkdir(parents=True)
-    arc = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "vision/corner", "vision/gradient.py"],
-                         check=True, capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(pkg), "--strip-components=1"], input=arc, check=True)
-    (pkg / "__init__.py").write_text("")
-    for f in list((pkg / "corner").glob("*.py")) + [pkg / "gradient.py"]:
-        t = f.read_text("utf-8").replace("vision.corner", "vision_old.corner")
-        f.write_text(t.replace("vision.gradient", "vision_old.gradient"), "utf-8")
-    sys.path.insert(0, str(where))
-    return importlib.import_module("vision_old.corner")
+    return ab.old_package(ref, where, ["vision/corner", "vision/gradient.py"],
+                          ["corner", "gradient"], "corner")
 
 
 def families(a):
@@ -124,15 +110,7 @@ def main(argv=None) -> int:
                     if rep == 0:
                         print(f"  differs: {fam} {Path(path).name} old {answers(got['old'])} "
                               f"new {answers(got['new'])}", flush=True)
-    o, n, f = np.array(cpu["old"]), np.array(cpu["new"]), np.array(names)
-    print(f"{len(work)} scenes x {a.reps}; scenes whose answers differ in any bit: "
-          f"{len(differ)} {sorted(differ)}")
-    print(f"CPU ms median old {np.median(o):.1f} new {np.median(n):.1f}; mean old {o.mean():.1f} "
-          f"new {n.mean():.1f}; median of new/old per scene {np.median(n / o):.3f}")
-    for fam in dict.fromkeys(names):
-        s = f == fam
-        print(f"  {fam}: old {np.median(o[s]):.1f} new {np.median(n[s]):.1f} ms "
-              f"(new/old {np.median(n[s] / o[s]):.3f})")
+    ab.print_summary(cpu["old"], cpu["new"], names, len(work), a.reps, differ)
     print(f"load at end {Path('/proc/loadavg').read_text().split()[:3]}")
     if prof is not None:
         pstats.Stats(prof).sort_stats("tottime").print_stats(30)
