@@ -66,10 +66,27 @@ SHORT_TUBE_FRAC = 0.6
 TIP_GUARD_PX = 12.0
 #: a tube lost short of its length at another part is assumed to go on beneath it
 ASSUME_LOST_TUBES = True
+#: an assumed dive (no image evidence) votes in full only when its trace falls short of
+#: the threshold by at least this (px x scale; 9 = one trace step, the length's quantum);
+#: less is within the noise of the rule and votes in proportion (alone: both lower).
+#: 0 = off (the default: not measured on its own, docs/DRIP.md)
+ASSUME_MARGIN_PX = 0.0
+#: a contact under 2 x MIN_COVER_PX where nothing is measurable: True, they touch (both
+#: stay pickable); False, both lower (nothing says which, never offer an uncertain part)
+UNMEASURED_TOUCH = True
 #: where a part's own edges say one thing and the tube evidence the other, the edges decide
 EDGES_OVER_TUBES = True
 #: another part's edges exclude a point only where they run roughly parallel to it
 CROSSINGS = True
+#: a tube whose trace ends at another part is probed straight on over it (this far, px):
+#: where its walls run on sharp across the other part, it lies on that part
+PROBE_PX = 60.0
+#: wall points of a probe inside the other part (not along its parallel edges) needed, and
+#: their median ratio (to the taught wall strength x gain) that says "on top"
+PROBE_POINTS, PROBE_SHARP = 8, 0.7
+#: off by default: measured against the judge without it (bench_drip --n 150, seed 2024)
+#: lighting 2 images better / 0 worse, held-out 2 / 0, randomized 0 / 6 (docs/DRIP.md)
+PROBE_TUBES = False
 CHAMBER_LABELS = (SMALL_UPPER, SMALL_LOWER, LARGE_UPPER, LARGE_LOWER)
 
 
@@ -127,6 +144,27 @@ def _blurred_profile(model: DripModel, side: int, sigma_px: float = 4.0) -> np.n
     return model.cache[key]
 
 
+def _near_ends(matches: list[Match], fps: dict) -> dict:
+    """{(match index, side): [j, ...]}: the footprints ``fps`` (in their order, the match's
+    own left out) whose "near" mask holds the last point of a tube that ended at a tip.
+    One ``contains`` call per footprint for all tube ends."""
+    keys, ends = [], []
+    for i, m in enumerate(matches):
+        for side, tb in enumerate(m.extra.get("tubes", ())):
+            if tb is not None and tb["end"] == "tip":
+                keys.append((i, side))
+                ends.append(tb["centre"][-1])
+    out = {k: [] for k in keys}
+    if not keys:
+        return out
+    ends = np.array(ends)
+    owner = np.array([k[0] for k in keys])
+    for j, fp in fps.items():
+        for q in np.flatnonzero(fp.contains(ends, "near") & (owner != j)):
+            out[keys[q]].append(j)
+    return out
+
+
 def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: dict) -> list:
     """Tubes that go under another part: a tube whose trace ends at or in another part's
     footprint is followed on with its blurred cross-section; where it goes on inside that
@@ -139,31 +177,32 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
            if tb is not None and tb.get("under") is not None]
     # this design's tube length here, as a share of the taught one: the tubes that end in
     # the open (both sides)
+    near_end = _near_ends(matches, fps)
     free_ratios = []
     for i, m in enumerate(matches):
         for side, tb in enumerate(m.extra.get("tubes", [None, None])):
             if tb is None or tb["end"] != "tip" or len(tb["centre"]) < 2:
                 continue
-            if not any(fp.contains(tb["centre"][-1:], "near")[0] for j, fp in fps.items() if j != i):
+            if not near_end[(i, side)]:
                 free_ratios.append(_length(tb["centre"]) / m.extra["frame"].scale
                                    / model.tubes[side]["length_px"])
     for side, t in enumerate(model.tubes):
         if t is None:
             continue
+        if PROBE_TUBES and _probe_on_top(model, matches, image, fps, side):
+            near_end = _near_ends(matches, fps)     # the probed tubes end further on
         cand = []
         for i, m in enumerate(matches):
             tb = m.extra.get("tubes", [None, None])[side]
             if tb is None or tb["end"] != "tip":
                 continue
-            end = tb["centre"][-1:]
             if len(tb["centre"]) >= 2:
                 d = tb["centre"][-1] - tb["centre"][-2]
                 head = math.atan2(d[1], d[0])
             else:   # lost at once: the root itself may lie under another part
                 head = _tube_roots(model, m)[side][1]
-            for j, fp in fps.items():
-                if j != i and fp.contains(end, "near")[0]:
-                    cand.append((i, j, tb, head))
+            for j in near_end[(i, side)]:
+                cand.append((i, j, tb, head))
         if not cand:
             continue
         # one continuation per tube end; each part near the end is then checked
@@ -193,7 +232,7 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
         else:
             typical, short = 1.0, SHORT_TUBE_FRAC * t["length_px"]
         for i, j, tb, head in cand:
-            if tb.get("under") is not None:
+            if tb.get("under") is not None or tb.get("probed") == j:
                 continue
             centre = cont[(i, id(tb))]
             if not hidden_in(j, centre):
@@ -212,10 +251,83 @@ def trace_dives(model: DripModel, matches: list[Match], image: np.ndarray, fps: 
                 if not fps[j].contains(centre[1:], "full").sum() >= 2:
                     continue
                 tb["assumed"] = True
+                # how far short of the threshold (px): the trace length moves in whole
+                # steps, so a shortfall under a step is within the noise of the rule
+                tb["shortfall_px"] = float(short * scale - length)
             tb["hidden"] = centre
             tb["under"] = j
             out.append((i, side, j))
     return out
+
+
+def _probe_on_top(model: DripModel, matches: list[Match], image: np.ndarray, fps: dict,
+                  side: int) -> set:
+    """Tubes whose trace stops at or before another part but run on *on top of* it.
+
+    The tracer correlates the taught cross-section, taken on the bare backlight; where a
+    tube crosses another part's chamber or tube the background under it changes and the
+    trace can stop at the other part's edge (or at once, when it starts across it),
+    although the tube's walls run on sharp and continuous: an upper wall is only dimmed
+    by what lies beneath and keeps its relative contrast.  Every tube of ``side`` whose
+    trace ends at its "tip" is probed straight on from there (its last heading, the
+    taught one when lost at once) for :data:`PROBE_PX`; the probe's wall points inside
+    another part j's footprint, not along j's own parallel edges, are measured like any
+    edge point, against the taught wall strength times the part's gain.  When
+    :data:`PROBE_POINTS` of them read a median of at least :data:`PROBE_SHARP`, the tube
+    lies on j: the probe, up to where it leaves j, is added to the tube (``probed`` = j),
+    so that the footprints intersect and the judge measures it there, and no dive under
+    j is assumed.  A probe that misses (a tube that ends there, curves away or goes
+    beneath j: no wall, or a blurred one) adds nothing.  Returns the (i, j) found."""
+    t = model.tubes[side]
+    found = set()
+    steps = np.arange(0, int(PROBE_PX // TB.STEP_PX) + 1) * TB.STEP_PX
+    for i, m in enumerate(matches):
+        tubes = m.extra.get("tubes")
+        tb = tubes[side] if tubes else None
+        if tb is None or tb["end"] != "tip" or tb.get("under") is not None or \
+                tb.get("probed") is not None or len(tb["centre"]) == 0 or i not in fps:
+            continue
+        c = tb["centre"]
+        if len(c) >= 2:
+            head = math.atan2(c[-1][1] - c[-2][1], c[-1][0] - c[-2][0])
+        else:
+            head = _tube_roots(model, m)[side][1]
+        probe = c[-1] + steps[:, None] * np.array([math.cos(head), math.sin(head)])
+        pts, dirs, _ = TB.tube_edges(probe, t["hw"])
+        if len(pts) == 0:
+            continue
+        g = None
+        for j, fp in fps.items():
+            if j == i:
+                continue
+            sel = fp.contains(pts, "inner")
+            if sel.sum() < PROBE_POINTS:
+                continue
+            sel &= ~fp.parallel(pts, dirs)      # not where j's own edge would be measured
+            if sel.sum() < PROBE_POINTS:
+                continue
+            if g is None:
+                ev = _evidence_points(model, m)
+                g = max(_gain(model, m, image, *ev, [f for k, f in fps.items() if k != i]),
+                        1e-3)
+            r = SH.edge_strength(image, model.weights_rgb, pts[sel], dirs[sel]) / (t["edge"] * g)
+            r = r[np.isfinite(r)]
+            if len(r) < PROBE_POINTS or float(np.median(r)) < PROBE_SHARP:
+                continue
+            inside = np.flatnonzero(fp.contains(probe, "full"))
+            stop = min(len(probe), int(inside.max()) + 2) if len(inside) else len(probe)
+            ext = probe[1:stop]
+            if len(ext) == 0:
+                continue
+            tb["centre"] = np.vstack([c, ext])
+            tb["ncc"] = np.concatenate([np.asarray(tb["ncc"], np.float64),
+                                        np.full(len(ext), np.nan)])
+            tb["probed"] = j
+            found.add((i, j))
+            log.debug("tube %d/%d probed on top of part %d (median %.2f of %d)", i, side, j,
+                      float(np.median(r)), len(r))
+            break
+    return found
 
 
 def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
@@ -233,9 +345,12 @@ def intersecting_pairs(model: DripModel, matches: list[Match], image: np.ndarray
                 near.append((i, j))
     # a tube is traced when its reach can meet another part's body or tubes
     which = set()
+    roots = {}
     for i, j in near:
         for a, b in ((i, j), (j, i)):
-            for side, r in enumerate(_tube_roots(model, matches[a])):
+            if a not in roots:
+                roots[a] = _tube_roots(model, matches[a])
+            for side, r in enumerate(roots[a]):
                 if r is None:
                     continue
                 lo, hi = boxes[b][0] - reach - r[2], boxes[b][1] + reach + r[2]
@@ -267,8 +382,12 @@ def _evidence_points(model: DripModel, m: Match):
 def _evidence_points_(model: DripModel, m: Match):
     L0 = model.levels[0]
     p0, d0 = template_points(model, m)
-    pts, dirs, ref = [p0[::2]], [d0[::2]], [L0["sharp"][::2].astype(np.float64)]
-    cham = [np.isin(L0["labels"][::2], CHAMBER_LABELS)]
+    per_model = model.cache.get("evidence_template")     # the same for every part
+    if per_model is None:
+        per_model = model.cache["evidence_template"] = (
+            L0["sharp"][::2].astype(np.float64), np.isin(L0["labels"][::2], CHAMBER_LABELS))
+    pts, dirs, ref = [p0[::2]], [d0[::2]], [per_model[0]]
+    cham = [per_model[1]]
     for k, t in enumerate(m.extra.get("tubes", ())):
         if t is None:
             continue
@@ -319,6 +438,18 @@ def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
         ev_k = _evidence_points(model, matches[k])
         fps[k].add_edges(ev_k[0], dirs=ev_k[1] if CROSSINGS else None)
     dives = trace_dives(model, matches, image, fps)
+    probed = [(i, tb["probed"]) for i, m in enumerate(matches)
+              for tb in m.extra.get("tubes", ()) if tb is not None and tb.get("probed") is not None]
+    if probed:
+        # a tube found running on over another part: its footprint reaches into it now
+        for i, j in probed:
+            fps[i] = Footprint(footprint_polys(model, matches[i]), inner_px=5)
+            ev_i = _evidence_points(model, matches[i])
+            fps[i].add_edges(ev_i[0], dirs=ev_i[1] if CROSSINGS else None)
+        for i, j in probed:
+            a, b = min(i, j), max(i, j)
+            npx = shared_px(footprint_polys(model, matches[a]), footprint_polys(model, matches[b]))
+            touching = [t for t in touching if (t[0], t[1]) != (a, b)] + [(a, b, npx)]
     if dives:
         for i, _, _ in dives:
             fps[i] = Footprint(footprint_polys(model, matches[i]), inner_px=5)
@@ -374,7 +505,15 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
     pairs, touching, fps, dives = find_pairs(model, matches, image, min_cover_px)
     if not pairs:
         return ["upper"] * n, score, details
-    dive_set = {(i, j) for i, _, j in dives}
+    dive_w = {}
+    for i, side, j in dives:
+        tb = matches[i].extra["tubes"][side]
+        w = 0.5
+        if tb.get("assumed") and ASSUME_MARGIN_PX:
+            margin = ASSUME_MARGIN_PX * matches[i].extra["frame"].scale
+            w = 0.5 * min(1.0, max(0.0, tb.get("shortfall_px", margin)) / margin)
+        dive_w[(i, j)] = max(dive_w.get((i, j), 0.0), w)
+    dive_set = set(dive_w)
     involved = sorted({k for i, j, _ in pairs for k in (i, j)})
     nbrs = {k: set() for k in involved}
     for i, j, _ in touching:
@@ -455,8 +594,8 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
         edges_say = (v_i > v_j) if EDGES_OVER_TUBES and (v_i > 0) != (v_j > 0) else None
         v_j += tube_vote if ti >= 2 else 0.0          # i's tube lies on j
         v_i += tube_vote if tj >= 2 else 0.0
-        v_i += 0.5 if di else 0.0               # i's tube goes under j
-        v_j += 0.5 if dj else 0.0
+        v_i += dive_w.get((i, j), 0.0)          # i's tube goes under j
+        v_j += dive_w.get((j, i), 0.0)
         verdict, conf = None, 0.0    # True: i lower, False: j lower, "both", "none"
         ratio_decides = mi is not None and mj is not None and max(mi, mj) >= 0.15 and \
             max(mi, mj) / max(min(mi, mj), 1e-3) >= decisive
@@ -483,7 +622,7 @@ def judge_intersection(model: DripModel, matches: list[Match], pyr: Pyramid,
                 verdict, conf = "both", 0.0
         elif ratio_decides:
             verdict, conf = mi < mj, 0.3
-        elif mi is None and mj is None and npx < 2 * min_cover_px:
+        elif mi is None and mj is None and npx < 2 * min_cover_px and UNMEASURED_TOUCH:
             verdict = "none"        # nothing measurable on a small contact: they touch
         else:
             verdict = "both"

@@ -23,11 +23,18 @@ ACROSS_PX = np.arange(-3.0, 3.5, 1.0)
 def sample(image: np.ndarray, weights_rgb, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
     """Bilinear grey samples at (xs, ys) (any equal shapes, float px) of a BGR or grey
     image; the Eq. 7 weights turn colour into grey.  Outside the image: NaN."""
+    return sample_any_outside(image, weights_rgb, xs, ys)[0]
+
+
+def sample_any_outside(image: np.ndarray, weights_rgb, xs: np.ndarray, ys: np.ndarray):
+    """:func:`sample` and whether any point lies outside the image (False: no NaN)."""
     shp = np.shape(xs)
-    mx = np.asarray(xs, np.float32).reshape(1, -1)
-    my = np.asarray(ys, np.float32).reshape(1, -1)
+    n = int(np.prod(shp))
+    maps = np.empty((2, n), np.float32)     # x and y maps in one array: one min, one max
+    maps[0] = np.reshape(xs, -1)
+    maps[1] = np.reshape(ys, -1)
+    mx, my = maps[0:1], maps[1:2]
     h, w = image.shape[:2]
-    n = mx.shape[1]
     if n <= 30000:
         v = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     else:   # cv2.remap maps are limited to 32767 columns
@@ -35,15 +42,34 @@ def sample(image: np.ndarray, weights_rgb, xs: np.ndarray, ys: np.ndarray) -> np
                                       cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
                             for a in range(0, n, 30000)], 1)
     if image.ndim == 3:
-        wv = np.array([weights_rgb[2], weights_rgb[1], weights_rgb[0]], np.float32)
+        wv = _bgr_weights(weights_rgb)
         v = v.reshape(-1, 3).astype(np.float32) @ wv
     else:
         v = v.reshape(-1).astype(np.float32)
     v = v.reshape(shp)
-    if mx.min() < 0 or my.min() < 0 or mx.max() > w - 1 or my.max() > h - 1:
+    lo, hi = maps.min(axis=1), maps.max(axis=1)
+    outside = bool(lo[0] < 0 or lo[1] < 0 or hi[0] > w - 1 or hi[1] > h - 1)
+    if outside:
         bad = (mx < 0) | (my < 0) | (mx > w - 1) | (my > h - 1)
         v = np.where(bad.reshape(shp), np.nan, v)
-    return v
+    return v, outside
+
+
+_WEIGHTS: dict = {}
+
+
+def _bgr_weights(weights_rgb) -> np.ndarray:
+    """(3,) float32 B, G, R weights (made once per weights tuple)."""
+    try:
+        wv = _WEIGHTS.get(weights_rgb)
+    except TypeError:       # not hashable (a list or an array)
+        return np.array([weights_rgb[2], weights_rgb[1], weights_rgb[0]], np.float32)
+    if wv is None:
+        wv = np.array([weights_rgb[2], weights_rgb[1], weights_rgb[0]], np.float32)
+        wv.setflags(write=False)
+        if len(_WEIGHTS) < 64:
+            _WEIGHTS[weights_rgb] = wv
+    return wv
 
 
 def edge_strength(image: np.ndarray, weights_rgb, pts: np.ndarray, dirs: np.ndarray) -> np.ndarray:
