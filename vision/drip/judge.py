@@ -424,6 +424,15 @@ def _gain(model, m, image, pts, dirs, ref, cham, others) -> float:
     return float(lv / bg)
 
 
+def _footprint(model: DripModel, m: Match) -> Footprint:
+    """A part's footprint with its evidence points' edges (orientation-aware when
+    :data:`CROSSINGS`)."""
+    fp = Footprint(footprint_polys(model, m), inner_px=5)
+    ev = _evidence_points(model, m)
+    fp.add_edges(ev[0], dirs=ev[1] if CROSSINGS else None)
+    return fp
+
+
 def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
                min_cover_px: int = MIN_COVER_PX):
     """Where footprints intersect: (pairs with at least ``min_cover_px`` shared px, every
@@ -433,33 +442,23 @@ def find_pairs(model: DripModel, matches: list[Match], image: np.ndarray,
     touching = intersecting_pairs(model, matches, image)
     near = sorted({k for i, j, _ in touching for k in (i, j)}
                   | {i for i, m in enumerate(matches) if m.extra.get("tubes")})
-    fps = {k: Footprint(footprint_polys(model, matches[k]), inner_px=5) for k in near}
-    for k in near:
-        ev_k = _evidence_points(model, matches[k])
-        fps[k].add_edges(ev_k[0], dirs=ev_k[1] if CROSSINGS else None)
+    fps = {k: _footprint(model, matches[k]) for k in near}
     dives = trace_dives(model, matches, image, fps)
     probed = [(i, tb["probed"]) for i, m in enumerate(matches)
               for tb in m.extra.get("tubes", ()) if tb is not None and tb.get("probed") is not None]
-    if probed:
-        # a tube found running on over another part: its footprint reaches into it now
-        for i, j in probed:
-            fps[i] = Footprint(footprint_polys(model, matches[i]), inner_px=5)
-            ev_i = _evidence_points(model, matches[i])
-            fps[i].add_edges(ev_i[0], dirs=ev_i[1] if CROSSINGS else None)
-        for i, j in probed:
-            a, b = min(i, j), max(i, j)
-            npx = shared_px(footprint_polys(model, matches[a]), footprint_polys(model, matches[b]))
-            touching = [t for t in touching if (t[0], t[1]) != (a, b)] + [(a, b, npx)]
-    if dives:
-        for i, _, _ in dives:
-            fps[i] = Footprint(footprint_polys(model, matches[i]), inner_px=5)
-            ev_i = _evidence_points(model, matches[i])
-            fps[i].add_edges(ev_i[0], dirs=ev_i[1] if CROSSINGS else None)
-        polys = {k: footprint_polys(model, matches[k]) for k in near}
-        for i, _, j in dives:
-            a, b = min(i, j), max(i, j)
-            npx = shared_px(polys[a], polys[b])
-            touching = [t for t in touching if (t[0], t[1]) != (a, b)] + [(a, b, max(npx, min_cover_px))]
+    # a tube found running on over another part, or beneath it: the part's footprint
+    # reaches into the other now, and the pair touches (a dive by at least min_cover_px)
+    grown = [(i, j, 0) for i, j in probed] + [(i, j, min_cover_px) for i, _, j in dives]
+    for i in dict.fromkeys(i for i, _, _ in grown):
+        fps[i] = _footprint(model, matches[i])
+    polys = {}
+    for i, j, floor in grown:
+        a, b = min(i, j), max(i, j)
+        for k in (a, b):
+            if k not in polys:
+                polys[k] = footprint_polys(model, matches[k])
+        npx = max(shared_px(polys[a], polys[b]), floor)
+        touching = [t for t in touching if (t[0], t[1]) != (a, b)] + [(a, b, npx)]
     pairs = [p for p in touching if p[2] >= min_cover_px]
     return pairs, touching, fps, dives
 
